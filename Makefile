@@ -1,0 +1,41 @@
+# skyservo: `make run` flies the paper scenario, `make test` runs the whole suite.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+PYTEST_ARGS ?=
+
+.PHONY: venv run test test-unit bench clean mavproxy-venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+# A real MAVLink client (MAVProxy) lives in its own venv: it pulls the GUI OpenCV, which
+# would clash with opencv-python-headless in .venv.
+MAVPROXY_VENV := .venv-mavproxy
+$(MAVPROXY_VENV)/.installed:
+	test -x $(MAVPROXY_VENV)/bin/python || $(PYTHON) -m venv $(MAVPROXY_VENV)
+	$(MAVPROXY_VENV)/bin/pip install --quiet --upgrade pip
+	$(MAVPROXY_VENV)/bin/pip install --quiet mavproxy
+	touch $@
+mavproxy-venv: $(MAVPROXY_VENV)/.installed
+
+run: venv
+	$(VENV)/bin/skyservo run --scenario paper
+
+test: venv mavproxy-venv
+	SKYSERVO_MAVPROXY=$(abspath $(MAVPROXY_VENV))/bin/mavproxy.py $(PY) -m pytest $(PYTEST_ARGS)
+
+test-unit: venv
+	$(PY) -m pytest tests/unit $(PYTEST_ARGS)
+
+bench: venv
+	$(PY) benchmarks/bench_components.py
+
+clean:
+	rm -rf $(VENV) $(MAVPROXY_VENV) .pytest_cache build *.egg-info

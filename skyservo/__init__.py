@@ -1,0 +1,1 @@
+"""skyservo: command line, run orchestration and MAVLink log tools (metrics, inspect, report)."""

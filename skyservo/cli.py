@@ -1,0 +1,68 @@
+"""The ``skyservo`` console script: one subcommand per role or tool.
+
+Each subcommand lives in the module that owns it and exposes ``add_arguments(parser)`` and
+``main(args) -> int``. This module only dispatches; it sets the MAVLink environment before any
+subcommand module (and so pymavlink) is imported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from flightcore import mavlink_env
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("skyservo.run", "fly a scenario: plant and companion as two processes, metrics at the end"),
+    "plant": ("autopilot.app", "the plant process: PyBullet vehicle, emulated autopilot, camera over zenoh"),
+    "companion": ("companion.app", "the companion process: camera, ArUco, IBVS-ANSFT, MAVLink offboard"),
+    "camera": ("companion.camera_publisher", "publish a real camera onto the zenoh frame key"),
+    "wind": ("sim.wind_cli", "export the wind disturbance for a vehicle holding still (CSV)"),
+    "inspect": ("skyservo.inspect", "summarise a MAVLink log (tlog): modes, events, rates, metrics"),
+    "report": ("skyservo.report", "the paper's figures from one or more tlogs (PNG + index.html)"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    import importlib.util
+
+    return {k: v for k, v in SUBCOMMANDS.items() if importlib.util.find_spec(v[0]) is not None}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="skyservo", description="IBVS-ANSFT quadrotor SITL over MAVLink.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in _available().items():
+        mod = importlib.import_module(module)
+        p = sub.add_parser(name, help=help_text, description=(mod.__doc__ or help_text).strip().split("\n\n")[0])
+        mod.add_arguments(p)
+        p.set_defaults(_module=mod)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    mavlink_env.configure()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    from flightcore.errors import ConfigError
+
+    try:
+        return int(args._module.main(args) or 0)
+    except ConfigError as exc:
+        print(f"skyservo {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
