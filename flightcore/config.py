@@ -114,6 +114,7 @@ class CameraParams:
     noise_std: float = _f(0.0, "grey levels", 0.0, 100.0, doc="additive Gaussian pixel noise")
     blur_px: float = _f(0.0, "px", 0.0, 20.0, doc="Gaussian blur sigma")
     background: int = _f(150, "grey level", 0, 255, doc="uniform ground colour")
+    noise_seed: int = _f(1, "-", 0, 2**32 - 1, doc="seed of the pixel noise stream")
 
 
 @dataclass(frozen=True)
@@ -481,6 +482,21 @@ def dump_scenario(s: Any, _prefix: str = "") -> str:
     for name, v in tables:
         text += "\n" + dump_scenario(v, f"{_prefix}.{name}" if _prefix else name)
     return text
+
+
+def with_seed(s: Scenario, seed: int) -> Scenario:
+    """Derive every random stream (turbulence, mean wind, pixel noise) from one seed N.
+
+    Used by ``--seed N``; without it the scenario's own seeds (the paper's) are used.
+    """
+    import numpy as np
+
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"--seed {seed!r} must be a non-negative integer")
+    state = np.random.SeedSequence(seed).generate_state(5, dtype=np.uint32)
+    wind = dataclasses.replace(s.wind, seeds=tuple(int(x) for x in state[:4]))
+    camera = dataclasses.replace(s.camera, noise_seed=int(state[4]))
+    return dataclasses.replace(s, wind=wind, camera=camera)
 
 
 def replace(obj: Any, **changes: Any) -> Any:

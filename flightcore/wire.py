@@ -89,7 +89,10 @@ TRUTH = ArrayLayout(1, "SIMTRUTH", (
     ("markers_in_view", "count"), ("all_in_view", "bool"),
     ("roll_d", "rad"), ("pitch_d", "rad"), ("yaw_d", "rad"),
     ("offboard", "bool"), ("crashed", "bool"),
+    ("setpoint_latency_ms", "ms"),
 ))
+# TRUTH.setpoint_latency_ms: wall time from publishing frame k to receiving the setpoint stamped
+# with frame k's time (NaN until the first one); measured by the plant.
 
 # Companion per-frame signals, sent from COMPANION_COMPID once per processed frame;
 # time_usec = the frame's stamp.
