@@ -1,0 +1,113 @@
+"""Scenario loading: paper values, strict checking, overrides, round trip."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+
+import pytest
+
+from flightcore.config import (ConfigError, Scenario, dump_scenario, load_scenario, parse_override,
+                               scenario_from_table, with_seed)
+
+
+def test_paper_file_equals_dataclass_defaults(paper):
+    # The file holds every number of Section V, and the defaults are the same flight.
+    assert paper == Scenario()
+
+
+def test_paper_values(paper):
+    v = paper.vehicle
+    assert (v.mass, v.inertia, v.thrust_max, v.torque_max) == (2.0, (0.0411, 0.0478, 0.0599), 30.0, 0.025)
+    assert v.drag_coefficients == (0.3, 0.3, 0.5) and v.drag_areas == (0.1, 0.1, 0.2)
+    assert paper.initial.position == (0.1, 0.0, -4.0)
+    assert (paper.rates.outer_hz, paper.rates.inner_hz) == (50, 100)
+    assert paper.wind.seeds == (23341, 23342, 23343, 23344)
+    assert (paper.wind.start, paper.wind.end, paper.wind.w20, paper.wind.rho) == (20.0, 60.0, 15.0, 1.2)
+    assert paper.outer.z_d == 2.5 and paper.duration == 80.0
+    o, i = paper.outer, paper.inner
+    assert (o.x.lambda1, o.z.lambda1, o.psi.lambda1, o.x.lambda2) == (4.0, 6.0, 6.0, 3.0)
+    assert (o.x.alpha, o.z.alpha, o.psi.alpha, o.x.beta, o.psi.beta) == (0.008, 0.5, 0.05, 10.0, 5.0)
+    assert (o.x.phi, o.z.phi, o.x.chi, o.x.xi) == (2.5, 2.0, 4.0, 3.0)
+    assert (i.roll.lambda1, i.pitch.lambda1, i.yaw.lambda1, i.roll.lambda2) == (1.0, 0.5, 0.5, 1.2)
+    assert (i.roll.alpha, i.yaw.alpha, i.roll.beta, i.pitch.beta, i.yaw.beta, i.roll.phi) == (10.0, 1.0, 0.3, 0.1, 1.0, 1.8)
+
+
+def test_physics_rate_is_a_multiple_of_both_loops(paper):
+    assert paper.rates.physics_hz % paper.rates.inner_hz == 0
+    assert paper.rates.physics_hz % paper.rates.outer_hz == 0
+
+
+def test_unknown_key_names_key_and_file(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[wind]\nw2O = 3\n")
+    with pytest.raises(ConfigError, match=r"bad\.toml.*unknown key 'wind\.w2O'"):
+        load_scenario(f)
+
+
+def test_unknown_section(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[windd]\nw20 = 3\n")
+    with pytest.raises(ConfigError, match="unknown key 'windd'"):
+        load_scenario(f)
+
+
+@pytest.mark.parametrize("text, pattern", [
+    ("[wind]\nw20 = 'fast'\n", r"wind\.w20 must be a number"),
+    ("[wind]\nw20 = -1.0\n", r"wind\.w20 = -1\.0 out of range"),
+    ("[rates]\nouter_hz = 50.5\n", r"rates\.outer_hz must be an integer"),
+    ("[vehicle]\ninertia = [0.1, 0.2]\n", r"vehicle\.inertia must have 3 values"),
+    ("[vehicle]\nmass = 0.0\n", r"vehicle\.mass = 0\.0 out of range, must be > 0"),
+    ("[camera]\nrenderer = 'opengl'\n", r"camera\.renderer = 'opengl' is not one of fast, pybullet"),
+    ("[initial]\narmed = 1\n", r"initial\.armed must be true or false"),
+    ("[outer.x]\nchi = 7.0\n", r"outer\.x\.chi/outer\.x\.xi = 2\.333 must lie in \(1, 2\)"),
+    ("[rates]\nphysics_hz = 150\n", r"rates\.physics_hz = 150 must be an integer multiple"),
+    ("[target]\nboard_width = 0.58\n", r"square board"),
+])
+def test_bad_values_are_errors_naming_the_key(tmp_path, text, pattern):
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=pattern):
+        load_scenario(f)
+
+
+def test_partial_file_keeps_defaults(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text("[outer.x]\nalpha = 0.1\n")
+    s = load_scenario(f)
+    assert s.outer.x.alpha == 0.1 and s.outer.x.lambda1 == 4.0 and s.outer.y.alpha == 0.008
+
+
+def test_overrides_go_through_the_same_checks():
+    s = scenario_from_table({}, "t", ["wind.w20=10", "camera.renderer=pybullet", "outer.adaptive_law=printed",
+                                      "initial.position=[0, 0, -3]"])
+    assert s.wind.w20 == 10.0 and s.camera.renderer == "pybullet" and s.outer.adaptive_law == "printed"
+    assert s.initial.position == (0.0, 0.0, -3.0)
+    with pytest.raises(ConfigError, match=r"unknown key 'wind\.w2'"):
+        scenario_from_table({}, "t", ["wind.w2=10"])
+    with pytest.raises(ConfigError, match=r"wind\.w20 = -3\.0 out of range"):
+        scenario_from_table({}, "t", ["wind.w20=-3"])
+    with pytest.raises(ConfigError, match="expected KEY=VALUE"):
+        parse_override("wind.w20")
+    with pytest.raises(ConfigError, match="is a table"):
+        scenario_from_table({}, "t", ["wind=3"])
+
+
+def test_dump_round_trips_exactly():
+    s = scenario_from_table({}, "t", ["wind.w20=7.25", "outer.psi.k0=0.5", "autopilot.personality=ardupilot"])
+    back = scenario_from_table(tomllib.loads(dump_scenario(s)), "dump")
+    assert back == s
+
+
+def test_with_seed_derives_every_stream_deterministically():
+    a, b, c = with_seed(Scenario(), 1), with_seed(Scenario(), 1), with_seed(Scenario(), 2)
+    assert a == b and a.wind.seeds != c.wind.seeds and a.camera.noise_seed != c.camera.noise_seed
+    assert a.wind.seeds != Scenario().wind.seeds
+    assert dataclasses.replace(a, wind=Scenario().wind, camera=Scenario().camera) == Scenario()
+    with pytest.raises(ConfigError):
+        with_seed(Scenario(), -1)
+
+
+def test_unknown_scenario_name():
+    with pytest.raises(ConfigError, match="neither a file nor a known scenario"):
+        load_scenario("papr")
