@@ -170,8 +170,14 @@ def default_out(scenario: Scenario) -> Path:
 
 
 def fly(scenario: Scenario, out: Path, realtime: bool = False, progress: bool = False,
-        wall_timeout_s: float | None = None) -> tuple[int, dict | None]:
-    """Run both processes to the end of the scenario; returns (exit code, metrics or None)."""
+        wall_timeout_s: float | None = None, hook=None) -> tuple[int, dict | None]:
+    """Run both processes to the end of the scenario; returns (exit code, metrics or None).
+
+    ``hook(procs, progress, cmds)``, if given, is called on every poll (tests use it to kill or
+    restart the companion mid-flight). When the companion dies, the plant is left running for a
+    grace period (offboard-loss timeout plus the lockstep idle detection, in wall time) so its
+    failsafe is recorded in the tlog, then stopped.
+    """
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario.toml").write_text(dump_scenario(scenario))
     ports = Ports(free_port(), free_port(), free_port(socket.SOCK_STREAM))
@@ -189,6 +195,8 @@ def fly(scenario: Scenario, out: Path, realtime: bool = False, progress: bool = 
         t0 = time.monotonic()
         while True:
             prog.poll()
+            if hook is not None:
+                hook(procs, prog, cmds)
             plant_rc = procs["plant"].poll()
             comp_rc = procs["companion"].poll()
             if plant_rc is not None:
@@ -198,6 +206,11 @@ def fly(scenario: Scenario, out: Path, realtime: bool = False, progress: bool = 
                       f"{tail(out / 'companion.log') if (out / 'companion.log').exists() else tail(out / 'companion.stderr')}",
                       file=sys.stderr)
                 code = EXIT_CHILD_FAILED
+                grace = scenario.autopilot.offboard_loss_timeout + scenario.autopilot.guided_timeout + 2.5
+                t_dead = time.monotonic()
+                while procs["plant"].poll() is None and time.monotonic() - t_dead < grace:
+                    prog.poll()
+                    time.sleep(0.05)
                 break
             if wall_timeout_s is not None and time.monotonic() - t0 > wall_timeout_s:
                 print(f"\nskyservo run: no end after {wall_timeout_s:.0f} s of wall time; stopping", file=sys.stderr)
