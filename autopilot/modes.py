@@ -1,0 +1,357 @@
+"""Autopilot personalities (PX4 / ArduPilot) and the mode / offboard state machine (pure).
+
+Nothing here reads a clock: every function takes the simulation time t [s]. The caller (the
+plant loop) feeds setpoint arrivals (:func:`on_setpoint`), commands (:func:`request_mode`,
+:func:`request_arm`) and calls :func:`tick` every inner period; it turns the returned
+:class:`Event` s into STATUSTEXT and flies whatever :func:`control_source` says.
+
+Encodings (reference mavlink-and-peers.md §2.1):
+
+* PX4: HEARTBEAT.autopilot = 12; custom_mode = main << 16 | sub << 24 (OFFBOARD = main 6 =
+  393216; HOLD = AUTO(4)/LOITER(3) = 50593792; LAND = AUTO(4)/LAND(6) = 100925440);
+  base_mode = CUSTOM|AUTO|GUIDED|STABILIZE = 29 for these modes (pymavlink's px4_map), +128 armed.
+* ArduPilot (ArduCopter): autopilot = 3; custom_mode = mode number (GUIDED 4, LOITER 5, LAND 9,
+  BRAKE 17, GUIDED_NOGPS 20); base_mode = STABILIZE|MANUAL_INPUT|CUSTOM = 81, +GUIDED (8) when
+  the horizontal position controller runs (LOITER, BRAKE, LAND, GUIDED; not GUIDED_NOGPS), as
+  ArduCopter's ``GCS_MAVLINK_Copter::base_mode`` does, +128 armed: GUIDED_NOGPS armed = 209,
+  LOITER armed = 217. GUIDED (4) is known but refused: it needs a position estimate and does not
+  take attitude setpoints; GUIDED_NOGPS is the attitude mode.
+
+Offboard entry (both personalities, DESIGN §4): the offboard mode (OFFBOARD / GUIDED_NOGPS) is
+accepted only while the setpoint stream is live, i.e. consecutive setpoints (and the time since
+the last one) closer than 1 / ap.offboard_min_rate_hz, and the stream has lasted at least
+1 s (PX4: "only after receiving the signal for more than a second"). Otherwise
+TEMPORARILY_REJECTED (1), as PX4 answers (MAVSDK shows "command temporarily rejected (176)").
+
+Failsafes, on simulation time:
+
+* PX4: in OFFBOARD, no setpoint for longer than COM_OF_LOSS_T (ap.offboard_loss_timeout) ->
+  HOLD, failsafe = "offboard_lost", event. Coming back needs a new OFFBOARD request, as on PX4.
+* ArduPilot: in GUIDED_NOGPS, no setpoint for longer than GUID_TIMEOUT (ap.guided_timeout) ->
+  stays in GUIDED_NOGPS with guided_timed_out = True (level, keep yaw, hold altitude) until a
+  setpoint arrives again, then back to the setpoints (events both ways).
+* LAND (either): disarm when the caller reports touchdown (``landed=True``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from flightcore.config import AutopilotParams
+from flightcore.state import VehicleState
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_MODE_FLAG
+CUSTOM_MODE_ENABLED, AUTO_ENABLED, GUIDED_ENABLED = 1, 4, 8
+STABILIZE_ENABLED, MANUAL_INPUT_ENABLED, SAFETY_ARMED = 16, 64, 128
+# MAV_AUTOPILOT
+AUTOPILOT_ARDUPILOTMEGA, AUTOPILOT_PX4 = 3, 12
+# MAV_STATE
+STATE_STANDBY, STATE_ACTIVE, STATE_CRITICAL = 3, 4, 5
+# MAV_SEVERITY
+SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
+
+FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2
+STREAM_MIN_DURATION = 1.0  # s of live stream before offboard is accepted
+SETPOINT_MEMORY = 2.0  # s of setpoint arrival times kept
+SETPOINT_MIN_SPACING = 0.005  # s; closer arrivals are not stored (last_setpoint_t still updated)
+
+# Behaviours the plant loop implements.
+OFFBOARD, HOLD, LAND = "offboard", "hold", "land"
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4 custom_mode from main and sub mode (px4_custom_mode.h union)."""
+    return (main << 16) | (sub << 24)
+
+
+@dataclass(frozen=True)
+class ModeSpec:
+    """One mode of a personality: wire number, base_mode flags (without the armed bit), behaviour.
+
+    behaviour : OFFBOARD / HOLD / LAND, or None for a known mode the emulator refuses.
+    """
+
+    name: str
+    custom_mode: int
+    base_mode: int
+    behaviour: str | None
+    refuse_reason: str = ""
+
+
+@dataclass(frozen=True)
+class Personality:
+    """Wire identity of the emulated flight controller.
+
+    name : "px4" | "ardupilot"; autopilot_type : MAV_AUTOPILOT (12 | 3);
+    modes : the known modes; offboard_mode / hold_mode / land_mode : mode names;
+    loss_action : "hold" (PX4 COM_OF_LOSS_T -> HOLD) or "level" (ArduPilot GUID_TIMEOUT).
+    """
+
+    name: str
+    autopilot_type: int
+    modes: tuple[ModeSpec, ...]
+    offboard_mode: str
+    hold_mode: str
+    land_mode: str
+    loss_action: str
+
+    def spec(self, mode: str) -> ModeSpec:
+        """The ModeSpec of a mode name; ValueError naming it if unknown."""
+        for m in self.modes:
+            if m.name == mode:
+                return m
+        raise ValueError(f"mode {mode!r} is not a {self.name} mode "
+                         f"(known: {', '.join(m.name for m in self.modes)})")
+
+    def behaviour(self, mode: str) -> str | None:
+        """OFFBOARD / HOLD / LAND for a mode name, None for refused modes."""
+        return self.spec(mode).behaviour
+
+    def heartbeat_fields(self, mode: str, armed: bool) -> tuple[int, int]:
+        """(base_mode, custom_mode) of HEARTBEAT for a mode name and armed state."""
+        m = self.spec(mode)
+        return m.base_mode | (SAFETY_ARMED if armed else 0), m.custom_mode
+
+    def decode_mode(self, base_mode: int, custom_mode: int) -> str | None:
+        """Mode name of a (base_mode, custom_mode) pair (SET_MODE, HEARTBEAT); None if unknown.
+
+        Needs CUSTOM_MODE_ENABLED in base_mode (MAV_CMD_DO_SET_MODE param1 bit 0).
+        """
+        if not int(base_mode) & CUSTOM_MODE_ENABLED:
+            return None
+        for m in self.modes:
+            if m.custom_mode == int(custom_mode):
+                return m.name
+        return None
+
+    def decode_do_set_mode(self, param1: float, param2: float, param3: float) -> str | None:
+        """Mode name of MAV_CMD_DO_SET_MODE params (p1 base_mode, p2 main/mode number, p3 sub)."""
+        vals = (param1, param2, param3)
+        if not all(math.isfinite(v) and v >= 0 for v in vals):
+            return None
+        base, main, sub = (int(round(v)) for v in vals)
+        if self.autopilot_type == AUTOPILOT_PX4:
+            if main > 255 or sub > 255:
+                return None
+            return self.decode_mode(base, px4_custom_mode(main, sub))
+        return self.decode_mode(base, main)
+
+
+_PX4_BASE = CUSTOM_MODE_ENABLED | AUTO_ENABLED | GUIDED_ENABLED | STABILIZE_ENABLED  # 29
+_AP_BASE = CUSTOM_MODE_ENABLED | STABILIZE_ENABLED | MANUAL_INPUT_ENABLED  # 81
+
+PX4 = Personality(
+    name="px4", autopilot_type=AUTOPILOT_PX4,
+    modes=(ModeSpec("OFFBOARD", px4_custom_mode(6), _PX4_BASE, OFFBOARD),
+           ModeSpec("HOLD", px4_custom_mode(4, 3), _PX4_BASE, HOLD),
+           ModeSpec("LAND", px4_custom_mode(4, 6), _PX4_BASE, LAND)),
+    offboard_mode="OFFBOARD", hold_mode="HOLD", land_mode="LAND", loss_action="hold")
+
+ARDUPILOT = Personality(
+    name="ardupilot", autopilot_type=AUTOPILOT_ARDUPILOTMEGA,
+    modes=(ModeSpec("GUIDED_NOGPS", 20, _AP_BASE, OFFBOARD),
+           ModeSpec("LOITER", 5, _AP_BASE | GUIDED_ENABLED, HOLD),
+           ModeSpec("BRAKE", 17, _AP_BASE | GUIDED_ENABLED, HOLD),
+           ModeSpec("LAND", 9, _AP_BASE | GUIDED_ENABLED, LAND),
+           ModeSpec("GUIDED", 4, _AP_BASE | GUIDED_ENABLED, None,
+                    "GUIDED needs a position estimate and takes no attitude setpoints; "
+                    "use GUIDED_NOGPS (20)")),
+    offboard_mode="GUIDED_NOGPS", hold_mode="LOITER", land_mode="LAND", loss_action="level")
+
+_PERSONALITIES = {"px4": PX4, "ardupilot": ARDUPILOT}
+
+
+def personality(name: str) -> Personality:
+    """The personality called ``name`` ("px4" | "ardupilot"); ValueError naming it otherwise."""
+    try:
+        return _PERSONALITIES[name]
+    except KeyError:
+        raise ValueError(f"personality {name!r} is not one of {', '.join(_PERSONALITIES)}") from None
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the shell reports (STATUSTEXT with this severity, and the log)."""
+
+    t: float
+    kind: str  # "mode", "failsafe", "recovered", "disarmed", "armed"
+    text: str
+    severity: int = SEVERITY_INFO
+
+
+@dataclass(frozen=True)
+class ModeState:
+    """Mode and offboard bookkeeping, all times in simulation seconds.
+
+    mode : current mode name (of the personality); armed : motors armed;
+    setpoint_times : recent setpoint arrival times (see :func:`on_setpoint`), ascending;
+    last_setpoint_t : time of the last setpoint received (None: never);
+    failsafe : None or the active failsafe ("offboard_lost", "guided_timeout");
+    guided_timed_out : ArduPilot GUID_TIMEOUT active (level + hold altitude);
+    timed_out_at : when it became active;
+    mode_t : time the current mode was entered;
+    hold_point, hold_yaw : NED point [m] / heading [rad] the HOLD, LAND and level-hold
+    controllers keep; None until :func:`ensure_hold_point` captures it from the state.
+    """
+
+    mode: str
+    armed: bool
+    setpoint_times: tuple[float, ...] = ()
+    last_setpoint_t: float | None = None
+    failsafe: str | None = None
+    guided_timed_out: bool = False
+    timed_out_at: float | None = None
+    mode_t: float = 0.0
+    hold_point: tuple[float, float, float] | None = None
+    hold_yaw: float | None = None
+
+
+def initial_mode_state(pers: Personality, armed: bool, t: float = 0.0) -> ModeState:
+    """The vehicle's start: the personality's hold mode (issue 3 §1), armed as the scenario says."""
+    return ModeState(mode=pers.hold_mode, armed=armed, mode_t=t)
+
+
+def on_setpoint(ms: ModeState, t: float) -> ModeState:
+    """Record a setpoint received at simulation time t [s] (proof of life, counted in any mode).
+
+    setpoint_times keeps the arrivals of the last SETPOINT_MEMORY s, thinned to one per
+    SETPOINT_MIN_SPACING s (enough to judge a >= 2 Hz stream; bounded size at any rate).
+    A time earlier than the last one (out of order) only refreshes nothing.
+    """
+    last = ms.last_setpoint_t
+    if last is not None and t < last:
+        return ms
+    times = ms.setpoint_times
+    if not times or t - times[-1] >= SETPOINT_MIN_SPACING:
+        lo = bisect.bisect_left(times, t - SETPOINT_MEMORY)
+        times = times[lo:] + (t,)
+    return dataclasses.replace(ms, last_setpoint_t=t, setpoint_times=times)
+
+
+def stream_start(ms: ModeState, t: float, ap: AutopilotParams) -> float | None:
+    """Start [s] of the live setpoint stream at t: the earliest arrival reached from the newest
+    by gaps all < 1 / ap.offboard_min_rate_hz, or None if the stream is not live now."""
+    gap = 1.0 / ap.offboard_min_rate_hz
+    times = ms.setpoint_times
+    if ms.last_setpoint_t is None or not times or t - ms.last_setpoint_t >= gap:
+        return None
+    i = len(times) - 1
+    while i > 0 and times[i] - times[i - 1] < gap:
+        i -= 1
+    return times[i]
+
+
+def stream_ok(ms: ModeState, t: float, ap: AutopilotParams) -> bool:
+    """Setpoints faster than ap.offboard_min_rate_hz, live now, for at least the last second."""
+    start = stream_start(ms, t, ap)
+    return start is not None and t - start >= STREAM_MIN_DURATION - 1e-9
+
+
+def _enter(ms: ModeState, mode: str, t: float) -> ModeState:
+    return dataclasses.replace(ms, mode=mode, failsafe=None, guided_timed_out=False,
+                               timed_out_at=None, mode_t=t, hold_point=None, hold_yaw=None)
+
+
+def request_mode(ms: ModeState, mode: str, t: float, ap: AutopilotParams,
+                 pers: Personality) -> tuple[ModeState, int, str]:
+    """Handle a mode change request (DO_SET_MODE / SET_MODE, already decoded to a name).
+
+    Returns (new state, MAV_RESULT, reason). Unknown or refused modes: DENIED; the offboard mode
+    without a live stream: TEMPORARILY_REJECTED; the current mode again: ACCEPTED, no change.
+    """
+    try:
+        spec = pers.spec(mode)
+    except ValueError as exc:
+        return ms, DENIED, str(exc)
+    if spec.behaviour is None:
+        return ms, DENIED, spec.refuse_reason or f"{mode} is not supported"
+    if mode == ms.mode:
+        return ms, ACCEPTED, f"already in {mode}"
+    if spec.behaviour == OFFBOARD and not stream_ok(ms, t, ap):
+        return ms, TEMPORARILY_REJECTED, (
+            f"{mode} refused: setpoints must stream faster than {ap.offboard_min_rate_hz:g} Hz "
+            f"for {STREAM_MIN_DURATION:g} s first")
+    return _enter(ms, mode, t), ACCEPTED, f"mode {mode}"
+
+
+def request_arm(ms: ModeState, arm: bool, force: bool, on_ground: bool,
+                t: float) -> tuple[ModeState, int, str]:
+    """Arm / disarm (MAV_CMD_COMPONENT_ARM_DISARM); disarming in flight needs force (21196)."""
+    if arm:
+        if ms.armed:
+            return ms, ACCEPTED, "already armed"
+        return dataclasses.replace(ms, armed=True), ACCEPTED, "armed"
+    if not ms.armed:
+        return ms, ACCEPTED, "already disarmed"
+    if not on_ground and not force:
+        return ms, DENIED, f"disarm refused in flight (force with param2 = {FORCE_MAGIC})"
+    return dataclasses.replace(ms, armed=False), ACCEPTED, "disarmed" + (" (forced)" if force else "")
+
+
+def tick(ms: ModeState, t: float, ap: AutopilotParams, pers: Personality, *,
+         landed: bool = False) -> tuple[ModeState, list[Event]]:
+    """Advance failsafes to simulation time t [s]; call once per inner period.
+
+    landed : the caller's touchdown detection (on the ground, slow); disarms in the LAND mode.
+    """
+    events: list[Event] = []
+    if not ms.armed:
+        return ms, events
+    behaviour = pers.behaviour(ms.mode)
+    if behaviour == OFFBOARD:
+        since = math.inf if ms.last_setpoint_t is None else t - ms.last_setpoint_t
+        if pers.loss_action == "hold":
+            if since > ap.offboard_loss_timeout:
+                ms = dataclasses.replace(_enter(ms, pers.hold_mode, t), failsafe="offboard_lost")
+                events.append(Event(t, "failsafe",
+                                    f"Failsafe: offboard lost (no setpoint for {since:.2f} s > "
+                                    f"COM_OF_LOSS_T {ap.offboard_loss_timeout:g} s), {pers.hold_mode}",
+                                    SEVERITY_CRITICAL))
+        elif not ms.guided_timed_out:
+            if since > ap.guided_timeout:
+                ms = dataclasses.replace(ms, guided_timed_out=True, timed_out_at=t,
+                                         failsafe="guided_timeout", hold_point=None, hold_yaw=None)
+                events.append(Event(t, "failsafe",
+                                    f"Guided timeout (no setpoint for {since:.2f} s > GUID_TIMEOUT "
+                                    f"{ap.guided_timeout:g} s): level, hold altitude",
+                                    SEVERITY_WARNING))
+        elif ms.last_setpoint_t is not None and ms.timed_out_at is not None \
+                and ms.last_setpoint_t > ms.timed_out_at:
+            ms = dataclasses.replace(ms, guided_timed_out=False, timed_out_at=None, failsafe=None,
+                                     hold_point=None, hold_yaw=None)
+            events.append(Event(t, "recovered", "Guided: setpoints resumed", SEVERITY_NOTICE))
+    elif behaviour == LAND and landed:
+        ms = dataclasses.replace(ms, armed=False)
+        events.append(Event(t, "disarmed", "Landed: disarmed", SEVERITY_INFO))
+    return ms, events
+
+
+def control_source(ms: ModeState, pers: Personality) -> str:
+    """What the plant flies now: "idle" (disarmed), "offboard" (last setpoint),
+    "level_hold_altitude" (ArduPilot guided timeout), "hold" or "land"."""
+    if not ms.armed:
+        return "idle"
+    b = pers.behaviour(ms.mode)
+    if b == OFFBOARD:
+        return "level_hold_altitude" if ms.guided_timed_out else OFFBOARD
+    return b or "idle"
+
+
+def ensure_hold_point(ms: ModeState, state: VehicleState) -> ModeState:
+    """Capture the hold point / heading from the true state when the current source needs one."""
+    if ms.hold_point is not None:
+        return ms
+    return dataclasses.replace(ms, hold_point=tuple(float(v) for v in state.pos),
+                               hold_yaw=float(state.euler[2]))
+
+
+def system_status(ms: ModeState) -> int:
+    """HEARTBEAT.system_status: STANDBY disarmed, CRITICAL under a failsafe, else ACTIVE."""
+    if not ms.armed:
+        return STATE_STANDBY
+    return STATE_CRITICAL if ms.failsafe else STATE_ACTIVE

@@ -1,0 +1,248 @@
+"""Personalities and the mode / offboard state machine: wire encodings, entry rule, failsafe timing."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from autopilot import modes
+from autopilot.modes import (ACCEPTED, DENIED, TEMPORARILY_REJECTED, ModeState, control_source,
+                             ensure_hold_point, initial_mode_state, on_setpoint, personality,
+                             request_arm, request_mode, stream_ok, system_status, tick)
+from flightcore.config import AutopilotParams
+from flightcore.frames import quat_from_euler
+from flightcore.state import VehicleState
+
+AP = AutopilotParams()
+PX4 = personality("px4")
+APM = personality("ardupilot")
+DT = 0.01  # inner period
+
+
+def _stream(ms: ModeState, t0: float, t1: float, rate_hz: float) -> ModeState:
+    n = int((t1 - t0) * rate_hz + 1e-9)  # arrivals t0, t0 + 1/rate, ... <= t1
+    for i in range(n + 1):
+        ms = on_setpoint(ms, t0 + i / rate_hz)
+    return ms
+
+
+# ------------------------------------------------------------------ encodings
+
+
+def test_px4_heartbeat_encodings() -> None:
+    assert PX4.autopilot_type == 12
+    assert PX4.heartbeat_fields("OFFBOARD", False) == (29, 393216)
+    assert PX4.heartbeat_fields("OFFBOARD", True) == (29 | 128, 393216)
+    assert PX4.heartbeat_fields("HOLD", True) == (157, 50593792)
+    assert PX4.heartbeat_fields("LAND", False) == (29, (4 << 16) | (6 << 24))
+
+
+def test_ardupilot_heartbeat_encodings() -> None:
+    assert APM.autopilot_type == 3
+    assert APM.heartbeat_fields("GUIDED_NOGPS", False) == (81, 20)
+    assert APM.heartbeat_fields("GUIDED_NOGPS", True) == (209, 20)
+    # LOITER / LAND run the horizontal position controller: +GUIDED (8), as ArduCopter reports.
+    assert APM.heartbeat_fields("LOITER", True) == (217, 5)
+    assert APM.heartbeat_fields("LAND", False) == (89, 9)
+
+
+@pytest.mark.parametrize("pers", [PX4, APM])
+def test_decode_round_trips_every_mode(pers) -> None:
+    for m in pers.modes:
+        base, custom = pers.heartbeat_fields(m.name, True)
+        assert pers.decode_mode(base, custom) == m.name
+    assert pers.decode_mode(0, pers.spec(pers.hold_mode).custom_mode) is None  # no CUSTOM flag
+    assert pers.decode_mode(1, 123456) is None
+
+
+def test_decode_do_set_mode_as_clients_send_it() -> None:
+    # MAVSDK -> PX4 offboard.start(): 176 p1=129 p2=6 p3=0; stop(): p2=4 p3=3; pymavlink p1=29.
+    assert PX4.decode_do_set_mode(129, 6, 0) == "OFFBOARD"
+    assert PX4.decode_do_set_mode(29, 6, 0) == "OFFBOARD"
+    assert PX4.decode_do_set_mode(129, 4, 3) == "HOLD"
+    assert PX4.decode_do_set_mode(129, 4, 6) == "LAND"
+    assert PX4.decode_do_set_mode(128, 6, 0) is None
+    assert PX4.decode_do_set_mode(1, float("nan"), 0) is None
+    assert APM.decode_do_set_mode(1, 20, 0) == "GUIDED_NOGPS"
+    assert APM.decode_do_set_mode(1, 17, 0) == "BRAKE"
+    assert APM.decode_do_set_mode(1, 4, 0) == "GUIDED"
+
+
+def test_unknown_personality_is_named() -> None:
+    with pytest.raises(ValueError, match="betaflight"):
+        personality("betaflight")
+
+
+# ------------------------------------------------------------------ offboard entry
+
+
+@pytest.mark.parametrize("pers", [PX4, APM])
+def test_offboard_refused_without_a_stream(pers) -> None:
+    ms = initial_mode_state(pers, armed=True)
+    ms2, result, reason = request_mode(ms, pers.offboard_mode, 5.0, AP, pers)
+    assert result == TEMPORARILY_REJECTED and ms2 == ms and "2 Hz" in reason
+
+
+@pytest.mark.parametrize("pers", [PX4, APM])
+def test_offboard_accepted_after_one_second_above_2_hz(pers) -> None:
+    ms = _stream(initial_mode_state(pers, armed=True), 10.0, 11.0, 10.0)
+    # 0.5 s of stream is not enough, 1.0 s is.
+    short = _stream(initial_mode_state(pers, armed=True), 10.0, 10.5, 10.0)
+    assert request_mode(short, pers.offboard_mode, 10.5, AP, pers)[1] == TEMPORARILY_REJECTED
+    ms2, result, _ = request_mode(ms, pers.offboard_mode, 11.0, AP, pers)
+    assert result == ACCEPTED and ms2.mode == pers.offboard_mode and ms2.mode_t == 11.0
+    assert control_source(ms2, pers) == "offboard"
+
+
+def test_stream_at_2_hz_or_slower_is_not_enough() -> None:
+    slow = _stream(initial_mode_state(PX4, armed=True), 0.0, 3.0, 2.0)  # gaps of exactly 0.5 s
+    assert not stream_ok(slow, 3.0, AP)
+    fast = _stream(initial_mode_state(PX4, armed=True), 0.0, 3.0, 2.5)
+    assert stream_ok(fast, 3.0, AP)
+    # A stream that stopped 0.5 s ago is not live any more.
+    assert not stream_ok(fast, 3.5, AP)
+
+
+def test_a_gap_restarts_the_stream_clock() -> None:
+    ms = _stream(initial_mode_state(PX4, armed=True), 0.0, 2.0, 50.0)
+    ms = _stream(ms, 2.7, 3.5, 50.0)  # 0.7 s gap, then only 0.8 s of stream
+    assert not stream_ok(ms, 3.5, AP)
+    ms = _stream(ms, 3.52, 3.72, 50.0)
+    assert stream_ok(ms, 3.72, AP)
+
+
+def test_setpoint_memory_is_bounded_at_high_rates() -> None:
+    ms = _stream(initial_mode_state(PX4, armed=True), 0.0, 5.0, 1000.0)
+    assert len(ms.setpoint_times) <= modes.SETPOINT_MEMORY / modes.SETPOINT_MIN_SPACING + 1
+    assert ms.last_setpoint_t == pytest.approx(5.0)
+    assert stream_ok(ms, 5.0, AP)
+
+
+def test_refused_and_unknown_modes_are_denied() -> None:
+    ms = initial_mode_state(APM, armed=True)
+    _, result, reason = request_mode(ms, "GUIDED", 0.0, AP, APM)
+    assert result == DENIED and "GUIDED_NOGPS" in reason
+    _, result, reason = request_mode(ms, "ACRO", 0.0, AP, APM)
+    assert result == DENIED and "ACRO" in reason
+
+
+def test_hold_and_land_need_no_stream() -> None:
+    ms = initial_mode_state(PX4, armed=True)
+    ms, result, _ = request_mode(ms, "LAND", 1.0, AP, PX4)
+    assert result == ACCEPTED and control_source(ms, PX4) == "land"
+    ms, result, _ = request_mode(ms, "HOLD", 2.0, AP, PX4)
+    assert result == ACCEPTED and control_source(ms, PX4) == "hold"
+
+
+# ------------------------------------------------------------------ arming
+
+
+def test_disarm_in_flight_needs_force() -> None:
+    ms = initial_mode_state(PX4, armed=True)
+    ms2, result, reason = request_arm(ms, False, False, on_ground=False, t=1.0)
+    assert result == DENIED and ms2.armed and "21196" in reason
+    ms3, result, _ = request_arm(ms, False, True, on_ground=False, t=1.0)
+    assert result == ACCEPTED and not ms3.armed
+    ms4, result, _ = request_arm(ms, False, False, on_ground=True, t=1.0)
+    assert result == ACCEPTED and not ms4.armed
+    ms5, result, _ = request_arm(ms4, True, False, on_ground=True, t=2.0)
+    assert result == ACCEPTED and ms5.armed
+    assert system_status(ms4) == modes.STATE_STANDBY and system_status(ms5) == modes.STATE_ACTIVE
+
+
+# ------------------------------------------------------------------ failsafes
+
+
+def _in_offboard(pers, t_last: float) -> ModeState:
+    ms = _stream(initial_mode_state(pers, armed=True), t_last - 1.0, t_last, 50.0)
+    ms, result, _ = request_mode(ms, pers.offboard_mode, t_last, AP, pers)
+    assert result == ACCEPTED
+    return ms
+
+
+@pytest.mark.parametrize("timeout", [1.0, 0.5])
+def test_px4_offboard_loss_fires_at_com_of_loss_t(timeout: float) -> None:
+    ap = dataclasses.replace(AP, offboard_loss_timeout=timeout)
+    t_last = 12.34
+    ms = _in_offboard(PX4, t_last)
+    fired = None
+    for n in range(1, 400):
+        t = t_last + n * DT
+        ms, events = tick(ms, t, ap, PX4)
+        if events:
+            fired = t
+            break
+        assert ms.mode == "OFFBOARD"
+    assert fired is not None
+    assert abs((fired - t_last) - timeout) <= DT + 1e-9
+    assert ms.mode == "HOLD" and ms.failsafe == "offboard_lost" and ms.hold_point is None
+    assert events[0].kind == "failsafe" and "offboard lost" in events[0].text
+    assert system_status(ms) == modes.STATE_CRITICAL
+    # Setpoints returning do not bring PX4 back by itself; a new OFFBOARD request does.
+    ms = _stream(ms, fired + 0.1, fired + 1.2, 50.0)
+    ms, events = tick(ms, fired + 1.2, ap, PX4)
+    assert ms.mode == "HOLD" and not events
+    ms, result, _ = request_mode(ms, "OFFBOARD", fired + 1.2, ap, PX4)
+    assert result == ACCEPTED and ms.failsafe is None
+
+
+def test_px4_offboard_holds_while_setpoints_stream() -> None:
+    ms = _in_offboard(PX4, 5.0)
+    t = 5.0
+    for n in range(1, 501):  # 5 s at 100 Hz ticks, setpoints at 50 Hz
+        t = 5.0 + n * DT
+        if n % 2 == 0:
+            ms = on_setpoint(ms, t)
+        ms, events = tick(ms, t, AP, PX4)
+        assert not events
+    assert ms.mode == "OFFBOARD"
+
+
+def test_ardupilot_guided_timeout_levels_stays_and_recovers() -> None:
+    t_last = 7.0
+    ms = _in_offboard(APM, t_last)
+    fired = None
+    for n in range(1, 500):
+        t = t_last + n * DT
+        ms, events = tick(ms, t, AP, APM)
+        if events:
+            fired = t
+            break
+    assert abs((fired - t_last) - 3.0) <= DT + 1e-9
+    assert ms.mode == "GUIDED_NOGPS" and ms.guided_timed_out
+    assert control_source(ms, APM) == "level_hold_altitude"
+    assert APM.heartbeat_fields(ms.mode, ms.armed) == (209, 20)
+    # Still timed out a while later, and hold point captured once from the state.
+    ms, events = tick(ms, fired + 2.0, AP, APM)
+    assert not events and ms.guided_timed_out
+    st = VehicleState(0.0, (1.0, 2.0, -3.0), (0, 0, 0), quat_from_euler(0, 0, 0.4), (0.0, 0.0, 0.4), (0, 0, 0))
+    ms = ensure_hold_point(ms, st)
+    assert ms.hold_point == (1.0, 2.0, -3.0) and ms.hold_yaw == 0.4
+    assert ensure_hold_point(ms, dataclasses.replace(st, pos=(9.0, 9.0, 9.0))).hold_point == (1.0, 2.0, -3.0)
+    # Setpoints resume: back to the setpoints, still in GUIDED_NOGPS.
+    ms = on_setpoint(ms, fired + 2.5)
+    ms, events = tick(ms, fired + 2.5, AP, APM)
+    assert [e.kind for e in events] == ["recovered"]
+    assert ms.mode == "GUIDED_NOGPS" and not ms.guided_timed_out and ms.failsafe is None
+    assert control_source(ms, APM) == "offboard"
+
+
+def test_land_disarms_on_touchdown() -> None:
+    ms, _, _ = request_mode(initial_mode_state(PX4, armed=True), "LAND", 0.0, AP, PX4)
+    ms, events = tick(ms, 1.0, AP, PX4, landed=False)
+    assert ms.armed and not events
+    ms, events = tick(ms, 1.01, AP, PX4, landed=True)
+    assert not ms.armed and events[0].kind == "disarmed"
+    assert control_source(ms, PX4) == "idle"
+
+
+def test_touchdown_outside_land_does_not_disarm() -> None:
+    ms = initial_mode_state(APM, armed=True)
+    ms, events = tick(ms, 1.0, AP, APM, landed=True)
+    assert ms.armed and not events
+
+
+def test_vehicle_starts_in_the_hold_mode() -> None:
+    assert initial_mode_state(PX4, armed=True).mode == "HOLD"
+    assert initial_mode_state(APM, armed=False).mode == "LOITER"
