@@ -216,16 +216,19 @@ def initial_mode_state(pers: Personality, armed: bool, t: float = 0.0) -> ModeSt
     return ModeState(mode=pers.hold_mode, armed=armed, mode_t=t)
 
 
-def on_setpoint(ms: ModeState, t: float) -> ModeState:
+def on_setpoint(ms: ModeState, t: float, ap: AutopilotParams | None = None) -> ModeState:
     """Record a setpoint received at simulation time t [s] (proof of life, counted in any mode).
+
+    ``ap`` is accepted for callers that pass it but not needed: the stream rule
+    (ap.offboard_min_rate_hz) is applied when the stream is judged, in :func:`stream_ok`.
 
     setpoint_times keeps the arrivals of the last SETPOINT_MEMORY s, thinned to one per
     SETPOINT_MIN_SPACING s (enough to judge a >= 2 Hz stream; bounded size at any rate).
-    A time earlier than the last one (out of order) only refreshes nothing.
+    A time earlier than the last one (the simulation clock was reset) starts the record afresh.
     """
     last = ms.last_setpoint_t
     if last is not None and t < last:
-        return ms
+        return dataclasses.replace(ms, last_setpoint_t=t, setpoint_times=(t,))
     times = ms.setpoint_times
     if not times or t - times[-1] >= SETPOINT_MIN_SPACING:
         lo = bisect.bisect_left(times, t - SETPOINT_MEMORY)

@@ -246,3 +246,11 @@ def test_touchdown_outside_land_does_not_disarm() -> None:
 def test_vehicle_starts_in_the_hold_mode() -> None:
     assert initial_mode_state(PX4, armed=True).mode == "HOLD"
     assert initial_mode_state(APM, armed=False).mode == "LOITER"
+
+
+def test_on_setpoint_accepts_the_params_and_survives_a_clock_reset() -> None:
+    ms = _stream(initial_mode_state(PX4, armed=True), 5.0, 6.0, 50.0)
+    assert on_setpoint(ms, 6.1, AP) == on_setpoint(ms, 6.1)
+    reset = on_setpoint(ms, 0.0)
+    assert reset.setpoint_times == (0.0,) and reset.last_setpoint_t == 0.0
+    assert not stream_ok(reset, 0.0, AP)
