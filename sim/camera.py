@@ -1,0 +1,360 @@
+"""Downward camera: pinhole model, visibility check and the two renderers of the marker board.
+
+Frames (DESIGN §3). The camera frame is OpenCV's (x right in the image, y down, z along the
+optical axis); mounted with R_BC = identity it coincides with the body FRD frame, so the image
+column axis is body x (forward), the row axis body y (right) and the optical axis body +z (down).
+R_BC (from ``camera.mount_rpy``, :func:`flightcore.frames.rotation_matrix`) maps camera vectors
+into the body frame; the vehicle quaternion maps body into NED. A NED point P is seen at
+
+    P_c = R_BC^T R_NB^T (P - d),   col = cx + fx X_c / Z_c,   row = cy + fy Y_c / Z_c
+
+(the pixel form of the paper's Eq. (11), u = f_l X/Z, n = f_l Y/Z in metres on the image plane,
+with fx = f_l W / sensor_w, fy = f_l H / sensor_h).
+
+Pixel convention: pixel centres sit at integer coordinates (OpenCV's, also that of warpPerspective
+and of the ArUco corner output), so the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5] and the
+optical axis of a symmetric sensor is exactly cx = (W - 1)/2, cy = (H - 1)/2.
+
+Renderers (same interface, ``render(vehicle_pos, vehicle_quat, target) -> (H, W) uint8``):
+
+* :class:`FastRenderer` composes the pinhole homography of the board plane with the board
+  texture's texel-to-metre map and calls ``cv2.warpPerspective`` once (bilinear, constant border
+  = the uniform ground grey). The texture level is chosen per frame from a half-octave pyramid so
+  that one texel is about one image pixel (bilinear sampling then acts as area anti-aliasing).
+  Optional Gaussian blur (``camera.blur_px``) then additive Gaussian noise (``camera.noise_std``,
+  stream seeded by ``camera.noise_seed``).
+* :class:`PyBulletRenderer` renders the board as a textured visual-only body (OBJ + MTL) with
+  PyBullet's TinyRenderer. View and projection matrices are built from R_CN and K directly; the
+  projection includes a fixed compensation of TinyRenderer's pixel-centre convention (measured,
+  see ``TINY_SHIFT_PX``). Pixels not covered by the board take the background grey (through the
+  segmentation mask), so the ground can stay collision-only.
+
+This module is part of the plant's imperative shell (it imports cv2 and pybullet); the projection
+functions themselves are pure.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flightcore.config import CameraParams, TargetParams
+from flightcore.frames import quat_to_matrix, rotation_matrix
+from flightcore.state import TargetState
+from sim.target import board_texture, marker_corners_world
+
+log = logging.getLogger(__name__)
+
+#: Smallest depth [m] of a point that is treated as in front of the camera.
+NEAR_M = 1e-3
+
+#: TinyRenderer's image offset against the pinhole model with an ideal OpenGL projection
+#: (pixel centres at +0.5 in NDC), in pixels (col, row). Measured with
+#: tests/integration/test_renderers.py: mean detected-corner offset (+0.50, -0.50) px without
+#: compensation; :class:`PyBulletRenderer` subtracts it in its projection matrix.
+TINY_SHIFT_PX = (0.5, -0.5)
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels; pixel centres at integer coordinates."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """Camera matrix K, (3, 3)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+def intrinsics(p: CameraParams) -> Intrinsics:
+    """Intrinsics of the configured camera: fx = f_l W / sensor_w, fy = f_l H / sensor_h,
+    principal point at the image centre (cx, cy) = ((W - 1)/2, (H - 1)/2)."""
+    w, h = p.resolution
+    return Intrinsics(width=int(w), height=int(h),
+                      fx=p.focal_length * w / p.sensor_size[0],
+                      fy=p.focal_length * h / p.sensor_size[1],
+                      cx=0.5 * (w - 1), cy=0.5 * (h - 1))
+
+
+def mount_rotation(p: CameraParams) -> np.ndarray:
+    """R_BC: camera -> body rotation (3, 3) from ``camera.mount_rpy`` (identity by default)."""
+    return rotation_matrix(*p.mount_rpy)
+
+
+def camera_rotation(vehicle_quat, R_BC: np.ndarray) -> np.ndarray:
+    """R_NC = R_NB R_BC: camera -> NED, (3, 3). vehicle_quat is body -> NED, (w, x, y, z)."""
+    return quat_to_matrix(vehicle_quat) @ np.asarray(R_BC, dtype=float)
+
+
+def project_points(points_ned: np.ndarray, vehicle_pos, vehicle_quat, R_BC: np.ndarray,
+                   K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of NED points (N, 3) [m] -> pixels (N, 2) (col, row) and depth Z_c (N,) [m].
+
+    vehicle_pos: d, NED [m]; vehicle_quat: body -> NED (w, x, y, z); R_BC: camera -> body.
+    Points with Z_c <= NEAR_M get NaN pixels (they are behind or at the camera).
+    """
+    pts = np.asarray(points_ned, dtype=float).reshape(-1, 3)
+    R_NC = camera_rotation(vehicle_quat, R_BC)
+    pc = (pts - np.asarray(vehicle_pos, dtype=float)) @ R_NC  # rows: R_NC^T (P - d)
+    z = pc[:, 2]
+    px = np.full((pts.shape[0], 2), np.nan)
+    ok = z > NEAR_M
+    px[ok, 0] = K.cx + K.fx * pc[ok, 0] / z[ok]
+    px[ok, 1] = K.cy + K.fy * pc[ok, 1] / z[ok]
+    return px, z
+
+
+def markers_in_view(vehicle_pos, vehicle_quat, target: TargetState, cam: CameraParams,
+                    tp: TargetParams) -> int:
+    """Number of markers whose 4 corners all project inside the image (with Z_c > 0).
+
+    Inside means within the pixel area [-0.5, W - 0.5] x [-0.5, H - 0.5].
+    """
+    K = intrinsics(cam)
+    corners = marker_corners_world(target, tp).reshape(-1, 3)
+    px, z = project_points(corners, vehicle_pos, vehicle_quat, mount_rotation(cam), K)
+    with np.errstate(invalid="ignore"):
+        inside = ((z > NEAR_M) & (px[:, 0] >= -0.5) & (px[:, 0] <= K.width - 0.5)
+                  & (px[:, 1] >= -0.5) & (px[:, 1] <= K.height - 0.5))
+    return int(inside.reshape(4, 4).all(axis=1).sum())
+
+
+def board_plane_homography(vehicle_pos, vehicle_quat, R_BC: np.ndarray, K: Intrinsics,
+                           target: TargetState) -> np.ndarray:
+    """Homography (3, 3) from board-frame plane coordinates (x, y, 1) [m] to pixels (col, row, 1)."""
+    R_NC = camera_rotation(vehicle_quat, R_BC)
+    R_CN = R_NC.T
+    c, s = math.cos(target.yaw), math.sin(target.yaw)
+    t = np.asarray(target.pos, dtype=float) - np.asarray(vehicle_pos, dtype=float)
+    M = np.column_stack((R_CN @ np.array([c, s, 0.0]), R_CN @ np.array([-s, c, 0.0]), R_CN @ t))
+    return K.matrix @ M
+
+
+def texel_to_board(length: float, width: float, px_per_m: float) -> np.ndarray:
+    """Affine map (3, 3) from texture pixel coords (col, row, 1) to board coords (x, y, 1) [m]
+    for the layout of :func:`sim.target.board_texture` (row 0 = front edge, col 0 = left edge)."""
+    k = 1.0 / px_per_m
+    return np.array([[0.0, -k, 0.5 * length - 0.5 * k],
+                     [k, 0.0, -0.5 * width + 0.5 * k],
+                     [0.0, 0.0, 1.0]])
+
+
+def _board_outline(length: float, width: float) -> np.ndarray:
+    """Board outline corners in the board frame [m], (4, 2)."""
+    hl, hw = 0.5 * length, 0.5 * width
+    return np.array([[hl, -hw], [hl, hw], [-hl, hw], [-hl, -hw]])
+
+
+class _ImageEffects:
+    """Blur then additive Gaussian noise, deterministic for a seed (one stream per renderer)."""
+
+    def __init__(self, cam: CameraParams):
+        self._blur = float(cam.blur_px)
+        self._std = float(cam.noise_std)
+        self._rng = np.random.default_rng(cam.noise_seed)
+
+    def apply(self, img: np.ndarray) -> np.ndarray:
+        import cv2
+
+        if self._blur > 0.0:
+            img = cv2.GaussianBlur(img, (0, 0), self._blur)
+        if self._std > 0.0:
+            noise = self._rng.standard_normal(img.shape, dtype=np.float32) * np.float32(self._std)
+            img = np.clip(img.astype(np.float32) + noise + np.float32(0.5), 0.0, 255.0).astype(np.uint8)
+        return img
+
+
+class FastRenderer:
+    """Pinhole projection of the board + one ``cv2.warpPerspective`` of its texture.
+
+    Texture levels: px_per_m = BASE_PPM * 2^(k/2), built on first use and cached, chosen per frame
+    so that a texel is about one image pixel at the nearest board corner.
+    """
+
+    BASE_PPM = 100.0
+    MAX_LEVEL = 10  # 3200 px/m
+
+    def __init__(self, cam: CameraParams, tp: TargetParams):
+        self.cam = cam
+        self.tp = tp
+        self.K = intrinsics(cam)
+        self.R_BC = mount_rotation(cam)
+        self._background = int(cam.background)
+        self._levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._effects = _ImageEffects(cam)
+
+    def _level(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if k not in self._levels:
+            ppm = self.BASE_PPM * 2.0 ** (0.5 * k)
+            tex, length, width = board_texture(self.tp, ppm)
+            self._levels[k] = (tex, texel_to_board(length, width, ppm), _board_outline(length, width))
+        return self._levels[k]
+
+    def render(self, vehicle_pos, vehicle_quat, target: TargetState) -> np.ndarray:
+        """Render one mono8 frame (H, W) of the board seen from the vehicle pose (NED, body->NED quat)."""
+        import cv2
+
+        W, H = self.K.width, self.K.height
+        G = board_plane_homography(vehicle_pos, vehicle_quat, self.R_BC, self.K, target)
+        tex0, _, outline = self._level(0)
+        # Depth of the board outline corners picks the texture level and detects the horizon.
+        pts = np.column_stack((outline, np.ones(4))) @ G.T
+        z = pts[:, 2]  # = Z_c since the last row of K is (0, 0, 1)
+        camera_above = float(vehicle_pos[2]) < float(target.pos[2])
+        if not camera_above or z.max() <= NEAR_M:
+            img = np.full((H, W), self._background, np.uint8)
+            return self._effects.apply(img)
+        scale = max(self.K.fx, self.K.fy) / max(float(z[z > NEAR_M].min()), NEAR_M)
+        k = int(np.clip(round(2.0 * math.log2(scale / self.BASE_PPM)), 0, self.MAX_LEVEL))
+        tex, A, _ = self._level(k)
+        Hm = G @ A
+        img = cv2.warpPerspective(tex, Hm, (W, H), flags=cv2.INTER_LINEAR,
+                                  borderMode=cv2.BORDER_CONSTANT, borderValue=self._background)
+        if z.min() <= NEAR_M:
+            img = self._mask_behind(img, G)
+        return self._effects.apply(img)
+
+    def _mask_behind(self, img: np.ndarray, G: np.ndarray) -> np.ndarray:
+        """Blank the pixels whose ray meets the board plane behind the camera (board crosses Z = 0)."""
+        Ginv = np.linalg.inv(G)
+        H, W = img.shape
+        cols, rows = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+        w = Ginv[2, 0] * cols + Ginv[2, 1] * rows + Ginv[2, 2]
+        # G (x, y, 1) = Z_c (col, row, 1), so the third component of G^-1 (col, row, 1) is 1 / Z_c:
+        # w <= 0 means the ray meets the plane behind the camera.
+        out = img.copy()
+        out[w <= 0] = self._background
+        return out
+
+
+def _write_board_mesh(directory: Path, tex: np.ndarray, length: float, width: float) -> Path:
+    """Write board.obj / board.mtl / board.png (a textured quad in the board frame, normal -z)."""
+    import cv2
+
+    png = directory / "board.png"
+    if not cv2.imwrite(str(png), cv2.cvtColor(tex, cv2.COLOR_GRAY2BGR)):
+        raise OSError(f"could not write the board texture {png}")
+    (directory / "board.mtl").write_text(
+        "newmtl board\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd board.png\n")
+    hl, hw = 0.5 * length, 0.5 * width
+    # Texture v runs from the image bottom (v = 0) to its top (v = 1); image row 0 is the front edge
+    # (+x), column 0 the left edge (-y).
+    obj = (
+        "mtllib board.mtl\no board\n"
+        f"v {hl} {-hw} 0\nv {hl} {hw} 0\nv {-hl} {hw} 0\nv {-hl} {-hw} 0\n"
+        "vt 0 1\nvt 1 1\nvt 1 0\nvt 0 0\n"
+        "vn 0 0 -1\nusemtl board\n"
+        # Counter-clockwise seen from -z (from above in NED): FL -> RL -> RR, FL -> RR -> FR.
+        "f 1/1/1 4/4/1 3/3/1\nf 1/1/1 3/3/1 2/2/1\n"
+    )
+    path = directory / "board.obj"
+    path.write_text(obj)
+    return path
+
+
+class PyBulletRenderer:
+    """TinyRenderer image of the board as a textured, visual-only body in an existing client.
+
+    The PyBullet world is NED (as in sim/physics.py). The board body is created here and moved to
+    the target pose at every render; it has no collision shape and no mass.
+    """
+
+    TEXTURE_PPM = 1000.0
+
+    def __init__(self, client_id: int, cam: CameraParams, tp: TargetParams):
+        import pybullet as p
+
+        self._p = p
+        self.client_id = int(client_id)
+        self.cam = cam
+        self.tp = tp
+        self.K = intrinsics(cam)
+        self.R_BC = mount_rotation(cam)
+        self._background = int(cam.background)
+        self._effects = _ImageEffects(cam)
+        self._tmp = tempfile.TemporaryDirectory(prefix="skyservo-board-")
+        tex, length, width = board_texture(tp, self.TEXTURE_PPM)
+        obj = _write_board_mesh(Path(self._tmp.name), tex, length, width)
+        vis = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), meshScale=[1.0, 1.0, 1.0],
+                                  physicsClientId=self.client_id)
+        if vis < 0:
+            raise RuntimeError(f"PyBullet could not load the board mesh {obj}")
+        self.body_id = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1,
+                                         baseVisualShapeIndex=vis, basePosition=[0.0, 0.0, 0.0],
+                                         physicsClientId=self.client_id)
+        self._proj = self._projection_matrix(near=0.01, far=100.0)
+
+    def _projection_matrix(self, near: float, far: float) -> list[float]:
+        """OpenGL projection (column-major 16 floats) reproducing K, with TinyRenderer's offset removed.
+
+        Eye frame: x right, y up, looking along -z (= OpenCV camera frame with y, z negated).
+        NDC x = -1 is the left edge of pixel column 0, so col = (x_ndc + 1) W / 2 - 0.5.
+        """
+        K = self.K
+        W, H = K.width, K.height
+        sx, sy = TINY_SHIFT_PX
+        P = np.zeros((4, 4))
+        P[0, 0] = 2.0 * K.fx / W
+        P[0, 2] = 1.0 - 2.0 * (K.cx - sx + 0.5) / W
+        P[1, 1] = 2.0 * K.fy / H
+        P[1, 2] = 2.0 * (K.cy - sy + 0.5) / H - 1.0
+        P[2, 2] = -(far + near) / (far - near)
+        P[2, 3] = -2.0 * far * near / (far - near)
+        P[3, 2] = -1.0
+        return [float(v) for v in P.T.reshape(-1)]
+
+    def _view_matrix(self, vehicle_pos, vehicle_quat) -> list[float]:
+        """World (NED) -> eye matrix (column-major 16 floats): X_e = diag(1,-1,-1) R_NC^T (P - d)."""
+        R_NC = camera_rotation(vehicle_quat, self.R_BC)
+        R_EN = np.diag([1.0, -1.0, -1.0]) @ R_NC.T
+        V = np.eye(4)
+        V[:3, :3] = R_EN
+        V[:3, 3] = -R_EN @ np.asarray(vehicle_pos, dtype=float)
+        return [float(v) for v in V.T.reshape(-1)]
+
+    def render(self, vehicle_pos, vehicle_quat, target: TargetState) -> np.ndarray:
+        """Render one mono8 frame (H, W) of the board seen from the vehicle pose (NED, body->NED quat)."""
+        p = self._p
+        orn = p.getQuaternionFromEuler([0.0, 0.0, float(target.yaw)])  # PyBullet (x, y, z, w)
+        p.resetBasePositionAndOrientation(self.body_id, [float(v) for v in target.pos], orn,
+                                          physicsClientId=self.client_id)
+        W, H = self.K.width, self.K.height
+        _, _, rgba, _, seg = p.getCameraImage(
+            W, H, viewMatrix=self._view_matrix(vehicle_pos, vehicle_quat),
+            projectionMatrix=self._proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+            lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
+            physicsClientId=self.client_id)
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)
+        seg = np.asarray(seg).reshape(H, W)
+        img = np.where(seg == self.body_id, rgba[:, :, 0], np.uint8(self._background)).astype(np.uint8)
+        return self._effects.apply(img)
+
+    def close(self) -> None:
+        """Remove the board body and its temporary mesh files (the client stays connected)."""
+        try:
+            if self._p.getConnectionInfo(self.client_id).get("isConnected"):
+                self._p.removeBody(self.body_id, physicsClientId=self.client_id)
+        finally:
+            self._tmp.cleanup()
+
+
+def make_renderer(kind: str, cam: CameraParams, tp: TargetParams, client_id: int | None = None):
+    """Renderer by name: "fast" -> FastRenderer, "pybullet" -> PyBulletRenderer (needs client_id)."""
+    if kind == "fast":
+        return FastRenderer(cam, tp)
+    if kind == "pybullet":
+        if client_id is None:
+            raise ValueError("renderer 'pybullet' needs a PyBullet client_id")
+        return PyBulletRenderer(client_id, cam, tp)
+    raise ValueError(f"unknown renderer {kind!r} (choose 'fast' or 'pybullet')")
