@@ -1,0 +1,274 @@
+"""Flight metrics of DESIGN §5 from a tlog alone (used by run, inspect and the benchmarks).
+
+Every metric comes from the plant's simulation truth (DEBUG_FLOAT_ARRAY ``SIMTRUTH``, compid 25),
+never from the companion's own claims (its IBVS array is ignored here). Windows are by
+simulation time. A metric the log cannot support is ``None`` and ``unavailable[key]`` says why.
+
+Definitions (SI):
+
+* ``duration_s``: last − first truth time (no truth: wall-clock span of the log).
+* ``rtf``: simulation seconds per wall second over the truth samples (tlog timestamps).
+* ``crashed``: any truth sample with ``crashed`` = 1.
+* ``offboard_time_s``: Σ Δt over truth samples with ``offboard`` = 1 (left rectangle rule);
+  without truth, wall time between vehicle HEARTBEATs in PX4 OFFBOARD / ArduPilot GUIDED(_NOGPS).
+* ``fov_retention``: fraction of truth samples from the first offboard sample on with
+  ``all_in_view`` = 1.
+* ``xy_converge_time_s`` / ``altitude_converge_time_s``: from the first offboard sample to the
+  first sample after which, until the wind starts, the horizontal vehicle–target distance stays
+  ≤ 0.15 m / the altitude error |(target_d − pos_d) − z_d| stays ≤ 0.10 m; None if never.
+* ``xy_err_rms_m`` / ``yaw_err_max_rad`` in windows ``calm`` [5 s, wind start), ``wind``
+  [start, end), ``after`` [end, last sample]: RMS horizontal distance, max |wrap(target_yaw − yaw)|.
+* ``thrust_max_n`` / ``torque_max_nm``: max |applied thrust| / max over axes of |applied torque|.
+* ``thrust_sat_frac`` / ``torque_sat_frac``: last cumulative saturated-step count / inner_steps.
+* ``setpoint_latency_ms``: median and 99th percentile (linear interpolation) of the finite
+  truth ``setpoint_latency_ms`` samples.
+
+The wind window and z_d: from the scenario when given; else the wind window is inferred from
+truth ``wind_gate`` (first and last sample with gate > 0, end = the sample after the last);
+else the paper's defaults (``flightcore.config.Scenario()``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from flightcore.config import Scenario
+from skyservo.series import LogSeries, Table, extract_series
+from skyservo.tlog import Tlog, read_tlog
+
+CALM_START_S = 5.0           # calm window starts after the initial transient
+XY_TOLERANCE_M = 0.15
+ALTITUDE_TOLERANCE_M = 0.10
+WINDOWS = ("calm", "wind", "after")
+METRIC_KEYS = ("duration_s", "rtf", "crashed", "offboard_time_s", "fov_retention",
+               "xy_converge_time_s", "altitude_converge_time_s", "xy_err_rms_m", "yaw_err_max_rad",
+               "thrust_max_n", "torque_max_nm", "thrust_sat_frac", "torque_sat_frac",
+               "setpoint_latency_ms")
+NESTED = {"xy_err_rms_m": WINDOWS, "yaw_err_max_rad": WINDOWS, "setpoint_latency_ms": ("median", "p99")}
+NO_TRUTH = "no simulation truth in the log (DEBUG_FLOAT_ARRAY 'SIMTRUTH', array_id 1, compid 25)"
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Time windows [s of simulation time] and the hover height the metrics use.
+
+    ``wind_start``/``wind_end`` are None when the scenario has no wind.
+    """
+
+    calm_start: float
+    wind_start: float | None
+    wind_end: float | None
+    z_d: float
+    source: str
+
+    def as_dict(self) -> dict:
+        return {"calm_start_s": self.calm_start, "wind_start_s": self.wind_start,
+                "wind_end_s": self.wind_end, "z_d_m": self.z_d, "source": self.source}
+
+
+def resolve_windows(series: LogSeries, scenario: Scenario | None = None) -> Windows:
+    """Wind window and z_d: scenario > truth wind_gate > paper defaults."""
+    if scenario is not None:
+        w = scenario.wind
+        if w.enabled:
+            return Windows(CALM_START_S, w.start, w.end, scenario.outer.z_d, "scenario")
+        return Windows(CALM_START_S, None, None, scenario.outer.z_d, "scenario (wind disabled)")
+    paper = Scenario()
+    truth = series.truth
+    if truth is not None and truth.has("wind_gate"):
+        on = np.flatnonzero(np.nan_to_num(truth["wind_gate"]) > 0.0)
+        if on.size:
+            last = on[-1]
+            end = truth.t[last + 1] if last + 1 < len(truth) else truth.t[last]
+            return Windows(CALM_START_S, float(truth.t[on[0]]), float(end), paper.outer.z_d,
+                           "inferred from truth wind_gate (z_d: paper default)")
+    return Windows(CALM_START_S, paper.wind.start, paper.wind.end, paper.outer.z_d, "paper defaults")
+
+
+def empty_metrics() -> dict:
+    """All keys present, all None (nested objects with their keys)."""
+    out: dict[str, Any] = {}
+    for k in METRIC_KEYS:
+        out[k] = {sub: None for sub in NESTED[k]} if k in NESTED else None
+    out["unavailable"] = {}
+    return out
+
+
+def compute_metrics(log: str | os.PathLike | Tlog | LogSeries, scenario: Scenario | None = None) -> dict:
+    """The metrics dict of DESIGN §5 (exactly ``METRIC_KEYS`` plus ``unavailable``).
+
+    Parameters
+    ----------
+    log : a tlog path, a :class:`Tlog` already read, or its :class:`LogSeries`.
+    scenario : the run's scenario (wind window, z_d); None -> inferred / paper defaults.
+    """
+    if isinstance(log, LogSeries):
+        series = log
+    else:
+        series = extract_series(log if isinstance(log, Tlog) else read_tlog(log))
+    win = resolve_windows(series, scenario)
+    out = empty_metrics()
+    why: dict[str, str] = out["unavailable"]
+    truth = series.truth
+    if truth is None or len(truth) == 0:
+        _without_truth(series, out, why)
+        return out
+    _with_truth(truth, win, out, why)
+    return out
+
+
+def _without_truth(series: LogSeries, out: dict, why: dict) -> None:
+    if series.wall_span is not None:
+        out["duration_s"] = series.wall_span[1] - series.wall_span[0]
+    else:
+        why["duration_s"] = "the log holds no decodable message"
+    hbs = series.heartbeats
+    if hbs:
+        end = series.wall_span[1] if series.wall_span else hbs[-1].wall_time_s
+        total = 0.0
+        for i, hb in enumerate(hbs):
+            nxt = hbs[i + 1].wall_time_s if i + 1 < len(hbs) else end
+            if hb.offboard:
+                total += max(0.0, nxt - hb.wall_time_s)
+        out["offboard_time_s"] = total
+    else:
+        why["offboard_time_s"] = NO_TRUTH + " and no autopilot HEARTBEAT"
+    for key in METRIC_KEYS:
+        if key in ("duration_s", "offboard_time_s"):
+            continue
+        if key in NESTED:
+            for sub in NESTED[key]:
+                why[f"{key}.{sub}"] = NO_TRUTH
+        else:
+            why[key] = NO_TRUTH
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _converge_time(t: np.ndarray, ok: np.ndarray, t0: float, t_end: float | None) -> tuple[float | None, str]:
+    """Time from t0 until ok stays True over [tc, t_end); (None, reason) if never."""
+    sel = (t >= t0) if t_end is None else (t >= t0) & (t < t_end)
+    idx = np.flatnonzero(sel)
+    if idx.size == 0:
+        return None, f"no truth samples between the first offboard sample ({t0:.3f} s) and the wind start"
+    bad = np.flatnonzero(~ok[idx])
+    if bad.size == 0:
+        return 0.0, ""
+    after = bad[-1] + 1
+    if after >= idx.size:
+        return None, "never converged before the wind starts"
+    return float(t[idx[after]] - t0), ""
+
+
+def _with_truth(truth: Table, win: Windows, out: dict, why: dict) -> None:
+    t = truth.t
+    out["duration_s"] = float(t[-1] - t[0])
+    wall = truth.wall
+    if len(t) >= 2 and wall is not None and wall[-1] > wall[0]:
+        out["rtf"] = float((t[-1] - t[0]) / (wall[-1] - wall[0]))
+    else:
+        why["rtf"] = "fewer than two truth samples with distinct wall-clock timestamps"
+    if truth.has("crashed"):
+        out["crashed"] = bool(np.nanmax(truth["crashed"]) > 0.5)
+    else:
+        why["crashed"] = "truth has no 'crashed' values"
+
+    offboard = np.nan_to_num(truth["offboard"]) > 0.5 if "offboard" in truth else np.zeros(len(t), bool)
+    dt = np.diff(t, append=t[-1])
+    out["offboard_time_s"] = float(dt[offboard].sum())
+    first_off = np.flatnonzero(offboard)
+    t0 = float(t[first_off[0]]) if first_off.size else None
+
+    if t0 is None:
+        for key in ("fov_retention", "xy_converge_time_s", "altitude_converge_time_s"):
+            why[key] = "the vehicle never entered offboard"
+    else:
+        from_off = t >= t0
+        if truth.has("all_in_view"):
+            out["fov_retention"] = float(np.mean(np.nan_to_num(truth["all_in_view"][from_off]) > 0.5))
+        else:
+            why["fov_retention"] = "truth has no 'all_in_view' values"
+
+    xy = np.hypot(truth["pos_n"] - truth["target_pos_n"], truth["pos_e"] - truth["target_pos_e"])
+    alt_err = (truth["target_pos_d"] - truth["pos_d"]) - win.z_d
+    yaw_err = np.abs(_wrap(truth["target_yaw"] - truth["yaw"]))
+
+    if t0 is not None:
+        if win.wind_start is not None and win.wind_start <= t0:
+            for key in ("xy_converge_time_s", "altitude_converge_time_s"):
+                why[key] = f"offboard started at {t0:.3f} s, after the wind start {win.wind_start} s"
+        else:
+            for key, err, tol in (("xy_converge_time_s", xy, XY_TOLERANCE_M),
+                                  ("altitude_converge_time_s", np.abs(alt_err), ALTITUDE_TOLERANCE_M)):
+                ok = np.isfinite(err) & (err <= tol)
+                value, reason = _converge_time(t, ok, t0, win.wind_start)
+                out[key] = value
+                if value is None:
+                    why[key] = reason
+
+    bounds = _window_bounds(win, float(t[-1]))
+    for name, (lo, hi, closed) in bounds.items():
+        if lo is None:
+            why[f"xy_err_rms_m.{name}"] = why[f"yaw_err_max_rad.{name}"] = "the scenario has no wind window"
+            continue
+        sel = (t >= lo) & ((t <= hi) if closed else (t < hi))
+        span = f"[{lo:g}, {hi:g}{']' if closed else ')'} s"
+        e = xy[sel]
+        e = e[np.isfinite(e)]
+        if e.size:
+            out["xy_err_rms_m"][name] = float(np.sqrt(np.mean(e * e)))
+        else:
+            why[f"xy_err_rms_m.{name}"] = f"no truth samples in {span}"
+        y = yaw_err[sel]
+        y = y[np.isfinite(y)]
+        if y.size:
+            out["yaw_err_max_rad"][name] = float(np.max(y))
+        else:
+            why[f"yaw_err_max_rad.{name}"] = f"no truth samples in {span}"
+
+    if truth.has("thrust"):
+        out["thrust_max_n"] = float(np.nanmax(np.abs(truth["thrust"])))
+    else:
+        why["thrust_max_n"] = "truth has no applied thrust values"
+    torques = [truth[k] for k in ("torque_x", "torque_y", "torque_z") if truth.has(k)]
+    if torques:
+        out["torque_max_nm"] = float(max(np.nanmax(np.abs(x)) for x in torques))
+    else:
+        why["torque_max_nm"] = "truth has no applied torque values"
+
+    steps = _last_finite(truth["inner_steps"]) if "inner_steps" in truth else None
+    for key, col in (("thrust_sat_frac", "thrust_sat_steps"), ("torque_sat_frac", "torque_sat_steps")):
+        count = _last_finite(truth[col]) if col in truth else None
+        if steps is None or steps <= 0 or count is None:
+            why[key] = "truth has no inner-loop step counters"
+        else:
+            out[key] = float(count / steps)
+
+    lat = truth["setpoint_latency_ms"] if "setpoint_latency_ms" in truth else np.array([])
+    lat = lat[np.isfinite(lat)]
+    if lat.size:
+        out["setpoint_latency_ms"] = {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99))}
+    else:
+        why["setpoint_latency_ms.median"] = why["setpoint_latency_ms.p99"] = \
+            "no setpoint reached the plant (truth setpoint_latency_ms all NaN)"
+
+
+def _window_bounds(win: Windows, t_last: float) -> dict[str, tuple[float | None, float | None, bool]]:
+    """name -> (lo, hi, hi_inclusive); lo None if the window does not exist."""
+    if win.wind_start is None:
+        return {"calm": (win.calm_start, t_last, True), "wind": (None, None, False), "after": (None, None, False)}
+    return {"calm": (win.calm_start, win.wind_start, False),
+            "wind": (win.wind_start, win.wind_end, False),
+            "after": (win.wind_end, t_last, True)}
+
+
+def _last_finite(a: np.ndarray) -> float | None:
+    f = a[np.isfinite(a)]
+    return float(f[-1]) if f.size else None

@@ -1,0 +1,166 @@
+"""Metrics on scripted tlogs whose every number is known by construction (see logbuilder.py)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from flightcore import wire
+from flightcore.config import Scenario, replace
+from skyservo.metrics import METRIC_KEYS, NESTED, compute_metrics, resolve_windows
+from skyservo.series import extract_series
+from skyservo.tlog import read_tlog
+
+FLOAT32 = 2e-6   # truth travels as float32
+
+
+def _check(metrics: dict, expected: dict) -> None:
+    for key, want in expected.items():
+        got = metrics[key]
+        if isinstance(want, dict):
+            for sub, w in want.items():
+                assert got[sub] == pytest.approx(w, rel=FLOAT32, abs=1e-9), f"{key}.{sub}"
+        elif isinstance(want, bool):
+            assert got is want, key
+        else:
+            assert got == pytest.approx(want, rel=FLOAT32, abs=1e-9), key
+
+
+def test_keys_are_exactly_the_design_set(scripted_flight):
+    m = compute_metrics(scripted_flight.path, scripted_flight.scenario)
+    assert list(m) == [*METRIC_KEYS, "unavailable"]
+    for key, subs in NESTED.items():
+        assert tuple(m[key]) == subs
+
+
+def test_scripted_flight_gives_the_scripted_numbers(scripted_flight):
+    m = compute_metrics(scripted_flight.path, scripted_flight.scenario)
+    assert m["unavailable"] == {}
+    _check(m, scripted_flight.expected)
+
+
+def test_companion_claims_do_not_leak_in(scripted_flight):
+    """IBVS says thrust 100 N and zero errors; the metrics follow the truth."""
+    m = compute_metrics(scripted_flight.path, scripted_flight.scenario)
+    assert m["thrust_max_n"] == pytest.approx(29.5)
+    assert m["xy_err_rms_m"]["wind"] == pytest.approx(math.sqrt(0.1), rel=FLOAT32)
+
+
+def test_window_inferred_from_wind_gate_without_scenario(scripted_flight):
+    series = extract_series(read_tlog(scripted_flight.path))
+    win = resolve_windows(series, None)
+    assert (win.wind_start, win.wind_end, win.z_d) == (pytest.approx(12.0), pytest.approx(20.0), 2.5)
+    assert "wind_gate" in win.source
+    _check(compute_metrics(series), scripted_flight.expected)
+
+
+def test_paper_window_differs_and_scenario_wins(scripted_flight):
+    """With the paper's 20-60 s window the wind RMS is the [20, 30] tail, not the scripted wind."""
+    paper = Scenario()
+    m = compute_metrics(scripted_flight.path, paper)
+    assert m["xy_err_rms_m"]["wind"] == pytest.approx(0.05, rel=FLOAT32)
+    assert m["xy_err_rms_m"]["after"] is None
+    assert "no truth samples in [60, 30]" in m["unavailable"]["xy_err_rms_m.after"]
+
+
+def test_wind_disabled_scenario_has_no_wind_window(scripted_flight):
+    s = scripted_flight.scenario
+    m = compute_metrics(scripted_flight.path, replace(s, wind=replace(s.wind, enabled=False)))
+    assert m["xy_err_rms_m"]["wind"] is None and m["xy_err_rms_m"]["after"] is None
+    assert "no wind window" in m["unavailable"]["xy_err_rms_m.wind"]
+    # convergence is then judged to the end of the log: the last excursion (0.4 m) is at k = 999
+    assert m["xy_converge_time_s"] == pytest.approx(20.0 - 2.0)
+    assert m["altitude_converge_time_s"] == pytest.approx(5.02)
+    # calm = [5 s, end]: 50 x 0.5, 300 x 0.1, 200 x 0.2, 200 x 0.4, 501 x 0.05 (m)
+    calm = math.sqrt((50 * 0.25 + 300 * 0.01 + 200 * 0.04 + 200 * 0.16 + 501 * 0.0025) / 1251)
+    assert m["xy_err_rms_m"]["calm"] == pytest.approx(calm, rel=FLOAT32)
+
+
+def test_duplicated_truth_records_count_once(lb, tlog_builder, tmp_path, scripted_flight):
+    lb.build_scripted(tlog_builder)
+    recs = tlog_builder.records
+    doubled = []
+    for rec in recs:
+        doubled.append(rec)
+        if rec[2] == "DEBUG_FLOAT_ARRAY":
+            doubled.append(rec)                        # same message logged for a second link
+    tlog_builder.records = doubled
+    m = compute_metrics(tlog_builder.write(tmp_path / "dup.tlog"), scripted_flight.scenario)
+    _check(m, scripted_flight.expected)
+
+
+def test_never_converging_and_never_offboard(lb, tlog_builder, tmp_path):
+    def values(k):
+        v = lb.truth_values(k)
+        v["pos_n"] += 0.2 if k == 599 else 0.0        # leaves the 0.15 m tube just before the wind
+        v["offboard"] = 1.0 if k >= 100 else 0.0
+        return v
+
+    b = tlog_builder
+    for k in range(0, 700):
+        b.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
+            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(values(k))), compid=wire.TRUTH_COMPID)
+    m = compute_metrics(b.write(tmp_path / "nc.tlog"), lb.scripted_scenario())
+    assert m["xy_converge_time_s"] is None
+    assert "never converged" in m["unavailable"]["xy_converge_time_s"]
+    assert m["altitude_converge_time_s"] == pytest.approx(5.02)
+
+    b2 = lb.TlogBuilder()
+    for k in range(0, 300):
+        v = lb.truth_values(k)
+        v["offboard"] = 0.0
+        b2.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
+            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(v)), compid=wire.TRUTH_COMPID)
+    m2 = compute_metrics(b2.write(tmp_path / "no_off.tlog"), lb.scripted_scenario())
+    assert m2["offboard_time_s"] == 0.0
+    for key in ("fov_retention", "xy_converge_time_s", "altitude_converge_time_s"):
+        assert m2[key] is None and "never entered offboard" in m2["unavailable"][key]
+
+
+def test_crash_is_reported(lb, tlog_builder, tmp_path):
+    for k in range(0, 100):
+        v = lb.truth_values(k)
+        v["crashed"] = 1.0 if k >= 90 else 0.0
+        tlog_builder.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
+            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(v)), compid=wire.TRUTH_COMPID)
+    m = compute_metrics(tlog_builder.write(tmp_path / "crash.tlog"))
+    assert m["crashed"] is True
+    assert m["duration_s"] == pytest.approx(99 / 50)
+
+
+def test_truth_from_another_component_is_not_truth(lb, tlog_builder, tmp_path):
+    """A SIMTRUTH-shaped array from the companion (compid 191) must not count."""
+    for k in range(0, 100):
+        tlog_builder.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
+            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(k))), compid=wire.COMPANION_COMPID)
+    m = compute_metrics(tlog_builder.write(tmp_path / "fake.tlog"))
+    assert m["thrust_max_n"] is None and "no simulation truth" in m["unavailable"]["thrust_max_n"]
+
+
+def test_foreign_log_only_what_it_supports(foreign_flight):
+    m = compute_metrics(foreign_flight.path)
+    assert list(m) == [*METRIC_KEYS, "unavailable"]
+    assert m["duration_s"] == pytest.approx(20.0)
+    assert m["offboard_time_s"] == pytest.approx(10.0)   # GUIDED_NOGPS heartbeats 5 s .. 14 s, 1 s apart
+    supported = {"duration_s", "offboard_time_s"}
+    for key in METRIC_KEYS:
+        if key in supported:
+            continue
+        if key in NESTED:
+            for sub in NESTED[key]:
+                assert m[key][sub] is None and "no simulation truth" in m["unavailable"][f"{key}.{sub}"]
+        else:
+            assert m[key] is None and "no simulation truth" in m["unavailable"][key]
+
+
+def test_damaged_log_still_yields_metrics(scripted_flight, tmp_path):
+    data = bytearray(scripted_flight.path.read_bytes())
+    offs = scripted_flight.builder.offsets()
+    data[offs[5000] + 20] ^= 0xFF
+    p = tmp_path / "bad.tlog"
+    p.write_bytes(bytes(data[: offs[-1] + 5]))           # and truncated
+    m = compute_metrics(p, scripted_flight.scenario)
+    assert m["thrust_sat_frac"] == pytest.approx(30 / 3000, rel=1e-3)
+    assert m["duration_s"] == pytest.approx(30.0, abs=0.021)
