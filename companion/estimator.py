@@ -22,6 +22,11 @@ acceleration the outer loop imposed), which removes the lag on the vehicle's own
 The rate estimate of a sinusoid at w lags by about 2 w / bandwidth rad (0.1 rad for the
 paper's target at 0.1 rad/s and bandwidth 2 rad/s).
 
+In the loop, the lag matters: e_dot feeds the surface (20) and iota (26). On the paper's
+scenario with an ideal attitude loop (tests/unit/companion/test_estimator.py), bandwidth
+2 rad/s without the model input diverges; 5 rad/s and above, or 2 rad/s with
+zeta_ddot_model = -e_ddot_cmd of the previous frame, track to |e| < 5e-3.
+
 Output is a :class:`companion.ibvs.RelativeMotion` whose v_virtual - kappa equals the
 estimate: v_virtual = z_d (v - kappa)/z_d estimated, kappa = 0, kappa_dot = 0 and
 kappa_psi_dot = 0 (the target accelerations are unobservable from the features without the

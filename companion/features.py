@@ -220,14 +220,12 @@ def heading_feature(points: np.ndarray, moments: Moments, previous_psi: float | 
         axis += 0.5 * math.pi  # board wider than long: the moment axis is across the heading
     # The full-circle value: the branch axis + k pi nearest to the marker-order direction.
     psi = axis + math.pi * round((coarse - axis) / math.pi)
-    reference = 0.0 if previous_psi is None else float(previous_psi)
     if previous_psi is None:
-        psi = math.atan2(math.sin(psi), math.cos(psi))
-    else:
-        if not math.isfinite(reference):
-            raise ValueError(f"previous_psi must be finite, got {previous_psi!r}")
-        psi += 2.0 * math.pi * round((reference - psi) / (2.0 * math.pi))
-    return psi
+        return math.atan2(math.sin(psi), math.cos(psi))
+    reference = float(previous_psi)
+    if not math.isfinite(reference):
+        raise ValueError(f"previous_psi must be finite, got {previous_psi!r}")
+    return psi + 2.0 * math.pi * round((reference - psi) / (2.0 * math.pi))  # unwrapped
 
 
 @dataclass(frozen=True)

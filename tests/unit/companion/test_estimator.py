@@ -115,3 +115,63 @@ def test_non_increasing_stamp_is_rejected_and_a_gap_restarts():
     assert s3.zeta_hat == (0.5, 0.0, 1.0, 0.0) and e4.v_virtual == (0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="bandwidth"):
         estimator_step(s3, z, 0.0, 6.0, 0.0, z_d=Z_D, psi=0.0)
+
+
+def closed_loop(mode: str, seconds: float, bandwidth: float = 2.0, use_model: bool = False) -> np.ndarray:
+    """Paper initial condition and target, 50 Hz, point mass with an ideal attitude loop.
+
+    The vehicle takes the commanded attitude at once and obeys m d_ddot = -T R e3 + m g e3; the
+    features come from projected pixels; ``mode`` "truth" feeds relative_motion_truth, "estimate"
+    the feature-only estimator. Returns rows (t, e (4), estimated minus true (v - kappa)/z_d (3)).
+    """
+    from companion.ibvs import initial_outer_state, outer_loop, relative_motion_truth
+    from flightcore.config import Scenario
+
+    s = Scenario()
+    m, g = s.vehicle.mass, s.vehicle.gravity
+    d, v = np.array(s.initial.position), np.zeros(3)
+    roll = pitch = yaw = yaw_rate = 0.0
+    state, est_state, prev, last, rows = initial_outer_state(s.outer), EstimatorState(), None, None, []
+    for i in range(int(seconds / DT)):
+        t = i * DT
+        w = s.target.omega
+        centre = (0.3 * math.sin(w * t), 0.3 * math.cos(w * t), 0.0)
+        cvel = (0.3 * w * math.cos(w * t), -0.3 * w * math.sin(w * t), 0.0)
+        cacc = (-0.3 * w * w * math.sin(w * t), -0.3 * w * w * math.cos(w * t), 0.0)
+        feat = compute_features(board_pixels(centre, 0.1 * t, d, roll, pitch, yaw), roll, pitch,
+                                **INTR, previous_psi=prev)
+        prev = feat.zeta[3]
+        truth = relative_motion_truth(tuple(v), yaw, yaw_rate, cvel, cacc, 0.1)
+        if mode == "truth":
+            motion = truth
+        else:
+            model = tuple(-x for x in last.e_ddot_cmd) if (use_model and last is not None) else None
+            est_state, motion = estimator_step(est_state, feat.zeta, yaw_rate, t, bandwidth, z_d=Z_D, psi=yaw,
+                                               zeta_ddot_model=model)
+        last, state = outer_loop(feat.zeta, motion, state, s.outer, s.vehicle, roll, pitch, DT)
+        roll, pitch = last.roll_d, last.pitch_d
+        acc = (-last.thrust * rotation_matrix(roll, pitch, last.yaw_d) @ np.array([0.0, 0.0, 1.0])
+               + np.array([0.0, 0.0, m * g])) / m
+        d, v = d + v * DT + 0.5 * acc * DT * DT, v + acc * DT
+        yaw = last.yaw_d + last.yaw_rate_d * DT + 0.5 * last.yaw_accel_d * DT * DT
+        yaw_rate = last.yaw_rate_d + last.yaw_accel_d * DT
+        err = (np.subtract(motion.v_virtual, motion.kappa) - np.subtract(truth.v_virtual, truth.kappa)) / Z_D
+        rows.append((t, *last.e, *err))
+    return np.array(rows)
+
+
+def test_closed_loop_estimate_mode_tracks_like_truth_mode():
+    truth = closed_loop("truth", 20.0)
+    late = truth[truth[:, 0] >= 15.0]
+    assert np.max(np.abs(late[:, 1:5])) < 1e-4  # truth feed-forward: exact tracking without wind
+    assert np.abs(truth[0, 1:5] - (0.04, -0.12, -0.6, 0.0)).max() < 1e-12
+    # estimate mode at 10 rad/s: the image error stays within 1e-3 (= 2.5 mm) of the target
+    est = closed_loop("estimate", 20.0, bandwidth=10.0)
+    late = est[est[:, 0] >= 15.0]
+    assert np.max(np.abs(late[:, 1:5])) < 1e-3
+    assert np.max(np.abs(late[:, 5:8])) < 5e-4  # (v - kappa)/z_d error [1/s]
+    # the paper-default 2 rad/s needs the model input (the imposed e_ddot) to stay stable
+    est = closed_loop("estimate", 20.0, bandwidth=2.0, use_model=True)
+    late = est[est[:, 0] >= 15.0]
+    assert np.max(np.abs(late[:, 1:5])) < 5e-3
+    assert np.max(np.abs(late[:, 5:8])) < 4e-3

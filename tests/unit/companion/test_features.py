@@ -103,8 +103,8 @@ def test_paper_initial_condition():
     feat = compute_features(pixels(board_pois((0.0, 0.3, 0.0), 0.0), (0.1, 0.0, -4.0), 0, 0, 0), 0, 0, **INTR)
     np.testing.assert_allclose(feat.zeta, (-0.04, 0.12, 1.6, 0.0), atol=1e-12)
     np.testing.assert_allclose(servo_error(feat.zeta), (0.04, -0.12, -0.6, 0.0), atol=1e-12)
-    # Fig. 4b: the target starts "below the centre (u < 0)": all POIs have u_c < 0 except the front pair
-    assert np.mean([u for u, _ in feat.points_virtual]) < 0
+    # Fig. 4b: the target starts "below the centre (u < 0)": the centroid's u_g = f_l zeta_x / zeta_z
+    assert feat.moments.ug == pytest.approx(F_L * -0.04 / 1.6, rel=1e-12)
 
 
 def test_eq14_zeta_is_virtual_position_over_z_d_for_any_tilt_and_yaw(rng):
