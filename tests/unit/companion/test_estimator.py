@@ -174,4 +174,4 @@ def test_closed_loop_estimate_mode_tracks_like_truth_mode():
     est = closed_loop("estimate", 20.0, bandwidth=2.0, use_model=True)
     late = est[est[:, 0] >= 15.0]
     assert np.max(np.abs(late[:, 1:5])) < 5e-3
-    assert np.max(np.abs(late[:, 5:8])) < 4e-3
+    assert np.max(np.abs(late[:, 5:8])) < 2e-3
