@@ -32,8 +32,9 @@ the *current* attitude, so T and τ are held in the body frame and δ in NED ove
 hold, as the autopilot holds them). Holding the rotated wrench over all of dt instead
 (``numSubSteps``) leaves an O(ω dt) error that does not shrink with h. With the per-substep
 rotation the difference to the RK4 reference (sim/rigid_body.py) is first order in h and
-halves when ``substeps`` doubles (tests/integration/test_physics.py). Cost: ≈ 29 µs per step
-on the reference machine (≈ 0.9 s of CPU per 80 s flight at 400 Hz).
+halves when ``substeps`` doubles (tests/integration/test_physics.py). Cost: median ≈ 26 µs
+per step on the reference machine (≈ 10 µs with substeps = 1; the always-overlapping ground
+plane's narrow phase is most of Bullet's share), i.e. ≈ 0.8 s of CPU per 80 s flight at 400 Hz.
 
 Sleeping (deactivation) is disabled, since Bullet may otherwise put a body that thrust holds
 still to sleep (by default after 2 s below its sleep thresholds); Bullet's default damping
