@@ -27,8 +27,8 @@ COLUMNS = ("t", "gate", "mean_x", "mean_y", "mean_z", "gust_x", "gust_y", "gust_
            "wind_x", "wind_y", "wind_z", "drag_x", "drag_y", "drag_z")
 DEFAULT_DT = 0.01
 """Default sample step [s] (100 Hz)."""
-MAX_SAMPLES = 20_000_000
-"""Largest export (memory bound: about 2.2 GB of float64 columns)."""
+MAX_SAMPLES = 5_000_000
+"""Largest export (memory: about 0.46 GB per million samples)."""
 _ROWS_PER_CHUNK = 100_000
 
 

@@ -197,6 +197,30 @@ def test_vectorised_response_equals_state_recursion(kind, axis, dt, rng):
     assert filter_response(filt, x0, eta[:0]) == pytest.approx([filt.C[0] @ x0])
 
 
+def test_psd_factor_handles_singular_covariances():
+    from sim.wind import _psd_factor
+
+    for m in (np.array([[1.0, 1.0], [1.0, 1.0]]), np.diag([2.0, 0.0, 1e-30]), np.zeros((2, 2))):
+        f = _psd_factor(m)  # Cholesky refuses these; the eigen factor takes over
+        np.testing.assert_allclose(f @ f.T, m, atol=1e-14)
+
+
+def test_tiny_step_with_near_singular_q_d_still_factors_and_runs(rng):
+    # at dt = 1e-6 the eigenvalues of Q_d span 27 decades (~dt^4 between neighbours);
+    # the factor must still give L_d L_d^T = Q_d and the exact recursion
+    filt = discretise(*von_karman_tf("v", 2.944, 11.53, V_PAPER), 1e-6)
+    np.testing.assert_allclose(filt.L_d @ filt.L_d.T, filt.Q_d, rtol=0, atol=1e-12 * np.abs(filt.Q_d).max())
+    assert filt.variance() / 2.944**2 == pytest.approx(VK_RATIO["v"], abs=5e-4)
+    x0 = filt.P_factor @ rng.standard_normal(3)
+    eta = rng.standard_normal((999, 3))
+    x, y_loop = x0.copy(), np.empty(1000)
+    for k in range(1000):
+        y_loop[k] = filt.C[0] @ x
+        if k < 999:
+            x = filt.Phi @ x + filt.L_d @ eta[k]
+    np.testing.assert_allclose(filter_response(filt, x0, eta), y_loop, rtol=0, atol=1e-8 * abs(y_loop).max())
+
+
 # --------------------------------------------------------------------------------------------
 # Monte Carlo statistics of the model (16 seeds x 10 000 s at 0.05 s)
 

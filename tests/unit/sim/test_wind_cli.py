@@ -31,7 +31,7 @@ def _read(path):
 def test_csv_matches_the_model_and_eq7_for_a_vehicle_at_rest(tmp_path):
     out = tmp_path / "w.csv"
     # GIVEN the paper scenario, 70 s at 20 Hz
-    assert cli.main(["wind", "--duration", "70", "--dt", "0.05", "--out", str(out)]) == 0
+    assert wind_cli.main(_args("--duration", "70", "--dt", "0.05", "--out", str(out))) == 0
     header, data = _read(out)
     assert header == HEADER
     assert data.shape == (1401, 14)
@@ -83,6 +83,7 @@ def test_disabled_wind_exports_zeros(tmp_path):
     (["--dt", "nan"], "--dt"),
     (["--duration", "-3"], "--duration"),
     (["--duration", "1", "--dt", "2"], "--dt"),
+    (["--duration", "100000", "--dt", "0.01"], "10000001 samples"),
     (["--set", "wind.w20=-3"], "wind.w20"),
     (["--set", "wind.turbulence=gusty"], "wind.turbulence"),
     (["--set", "wind.nonsense=1"], "wind.nonsense"),
@@ -97,6 +98,9 @@ def test_bad_values_raise_config_error_naming_them(tmp_path, argv, names):
     assert not (tmp_path / "x.csv").exists()
 
 
-def test_dispatcher_exits_2_on_a_bad_value(tmp_path, capsys):
+def test_dispatcher_runs_wind_and_exits_2_on_a_bad_value(tmp_path, capsys):
+    assert cli.main(["wind", "--duration", "2", "--out", str(tmp_path / "ok.csv")]) == 0
+    assert (tmp_path / "ok.csv").read_text().splitlines()[0] == HEADER
+    assert (tmp_path / "ok.scenario.toml").exists()
     assert cli.main(["wind", "--dt", "-1", "--out", str(tmp_path / "x.csv")]) == 2
     assert "--dt" in capsys.readouterr().err
