@@ -175,3 +175,22 @@ def test_closed_loop_estimate_mode_tracks_like_truth_mode():
     late = est[est[:, 0] >= 15.0]
     assert np.max(np.abs(late[:, 1:5])) < 5e-3
     assert np.max(np.abs(late[:, 5:8])) < 2e-3
+
+
+def test_pixel_noise_passes_through_the_tracker_bounded(rng):
+    # 0.1 px rms centre noise (sub-pixel ArUco refinement), bandwidth 10 rad/s, 50 Hz: the alpha-beta
+    # rate noise is ~2.2 x the feature noise [1/s]; measured rms 3e-4 (x, y), 1.4e-3 (z, from eps)
+    state, prev, errs = EstimatorState(), None, []
+    for i in range(int(30.0 / DT)):
+        t = i * DT
+        centre, cvel, tyaw, _, d, _, yaw, _ = paper_target(t)
+        px = board_pixels(centre, tyaw, d, 0.0, 0.0, yaw) + rng.normal(0.0, 0.1, (4, 2))
+        feat = compute_features(px, 0.0, 0.0, **INTR, previous_psi=prev)
+        prev = feat.zeta[3]
+        state, est = estimator_step(state, feat.zeta, 0.0, t, 10.0, z_d=Z_D, psi=0.0)
+        if t >= 3.0:
+            errs.append(np.array(est.v_virtual) / Z_D + np.asarray(cvel) / Z_D)
+    errs = np.array(errs)
+    rms = np.sqrt(np.mean(errs**2, axis=0))
+    assert np.all(rms[:2] < 6e-4) and rms[2] < 3e-3  # signal amplitude 0.012 1/s in x, y
+    assert np.max(np.abs(errs[:, :2])) < 2.5e-3
