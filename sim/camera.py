@@ -54,9 +54,11 @@ log = logging.getLogger(__name__)
 NEAR_M = 1e-3
 
 #: TinyRenderer's image offset against the pinhole model with an ideal OpenGL projection
-#: (pixel centres at +0.5 in NDC), in pixels (col, row). Measured with
-#: tests/integration/test_renderers.py: mean detected-corner offset (+0.50, -0.50) px without
-#: compensation; :class:`PyBulletRenderer` subtracts it in its projection matrix.
+#: (NDC -1 at the left edge of pixel 0), in pixels (col, row). Measured without compensation
+#: (tests/integration/test_renderers.py::test_no_systematic_pixel_offset, 12 poses at 2.5-4 m):
+#: mean detected-corner offset (+0.497, -0.505) px, i.e. TinyRenderer samples pixel i at its
+#: corner, not its centre (the (+0.5, -0.5) of DESIGN §6). :class:`PyBulletRenderer` removes it
+#: in its projection matrix; the residual mean is (+0.006, +0.017) px.
 TINY_SHIFT_PX = (0.5, -0.5)
 
 
@@ -157,12 +159,18 @@ def _board_outline(length: float, width: float) -> np.ndarray:
 
 
 class _ImageEffects:
-    """Blur then additive Gaussian noise, deterministic for a seed (one stream per renderer)."""
+    """Blur then additive Gaussian noise, deterministic for a seed (one stream per renderer).
+
+    The noise is drawn with cv2.randn (5x faster than numpy's generator for a 640x480 frame),
+    its thread-local RNG re-seeded for every frame from the renderer's own numpy stream seeded
+    by ``camera.noise_seed``; the sum is rounded to nearest and saturated to 0..255.
+    """
 
     def __init__(self, cam: CameraParams):
         self._blur = float(cam.blur_px)
         self._std = float(cam.noise_std)
         self._rng = np.random.default_rng(cam.noise_seed)
+        self._noise: np.ndarray | None = None
 
     def apply(self, img: np.ndarray) -> np.ndarray:
         import cv2
@@ -170,8 +178,11 @@ class _ImageEffects:
         if self._blur > 0.0:
             img = cv2.GaussianBlur(img, (0, 0), self._blur)
         if self._std > 0.0:
-            noise = self._rng.standard_normal(img.shape, dtype=np.float32) * np.float32(self._std)
-            img = np.clip(img.astype(np.float32) + noise + np.float32(0.5), 0.0, 255.0).astype(np.uint8)
+            if self._noise is None or self._noise.shape != img.shape:
+                self._noise = np.empty(img.shape, np.float32)
+            cv2.setRNGSeed(int(self._rng.integers(0, 2**31 - 1)))
+            cv2.randn(self._noise, 0.0, self._std)
+            img = cv2.add(img, self._noise, dtype=cv2.CV_8U)
         return img
 
 

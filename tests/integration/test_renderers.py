@@ -168,7 +168,7 @@ def test_noise_and_blur_keep_corners(detector) -> None:
     r = FastRenderer(cam, TP)
     for _ in range(3):  # three different noise draws
         corners = _detected(r, detector, pos, quat)
-        # Measured max 0.24, 0.24, 0.29 px (noise-free: 0.33 px).
+        # Measured max 0.27, 0.28, 0.29 px (noise-free: 0.33 px).
         assert np.abs(corners - _analytic(pos, quat)).max() < 1.0
 
 
@@ -190,3 +190,20 @@ def test_pybullet_background_is_uniform(renderers) -> None:
     img = renderers["pybullet"].render(far, (1.0, 0.0, 0.0, 0.0), TGT)
     assert img.shape == (480, 640) and img.dtype == np.uint8
     assert (img == CAM.background).all()
+
+
+def test_rotated_camera_mount(detector) -> None:
+    """A camera mounted yawed 90 deg and tilted (R_BC != I): both renderers follow R_BC."""
+    cam = dataclasses.replace(CAM, mount_rpy=(0.03, -0.02, math.pi / 2))
+    pos, quat = _pose("tilted_yawed_2.5m")
+    ref = _analytic(pos, quat, cam)
+    cid = pb.connect(pb.DIRECT)
+    pyb = PyBulletRenderer(cid, cam, TP)
+    try:
+        for r, limit in ((FastRenderer(cam, TP), 1.0), (pyb, 2.0)):
+            corners = _detected(r, detector, pos, quat)
+            # Measured max 0.33 (fast), 0.76 (pybullet) px.
+            assert np.abs(corners - ref).max() < limit
+    finally:
+        pyb.close()
+        pb.disconnect(cid)
