@@ -1,0 +1,411 @@
+"""`skyservo plant`: PyBullet vehicle, emulated autopilot, camera frames over zenoh.
+
+The plant process runs sim/ (physics, wind, target, camera) and autopilot/ (MAVLink endpoint,
+modes, inner loop) in one loop on simulation time, and records every MAVLink message of both
+links in ``<out>/flight.tlog``. Per camera tick t_k (rates.outer_hz) it sends the telemetry
+due at t_k (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, truth, ...), publishes the
+target truth and then frame k on zenoh, waits in lockstep for the setpoint of frame k-1
+(autopilot/lockstep.py), activates it, and steps the physics to t_{k+1}: inner loop at
+rates.inner_hz, physics substeps at rates.physics_hz with thrust and torques held.
+
+Exit codes: 0 at the scenario duration or on SIGTERM, 130 on Ctrl-C, 3 on a vehicle crash,
+2 on a configuration error (bad scenario key, bad URL, unreadable signing key).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from autopilot import lockstep as ls
+from autopilot.core import AutopilotCore
+from autopilot.mavlink_endpoint import MavlinkEndpoint, UdpLink, load_signing_key
+from autopilot.tlog import TlogWriter
+from flightcore import wire
+from flightcore.config import Scenario, dump_scenario, load_scenario
+from flightcore.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_CONFIG, EXIT_CRASH, EXIT_INTERRUPT = 0, 2, 3, 130
+MAV_SEVERITY_EMERGENCY = 0
+HOLD_REPUBLISH_S = 1.0   # --wait-for-companion: re-send frame 0 this often (late joiners)
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """Everything `skyservo plant` takes besides the scenario.
+
+    gcs / zenoh_listen : None disables that link. personality : None = the scenario's.
+    duration : None = scenario.duration [s of sim time]. renderer : None = the scenario's
+    camera.renderer, "none" = no camera (no frames published).
+    max_wall_s : stop after this much wall time (tests), None = never.
+    """
+
+    mavlink: str = f"udpout:127.0.0.1:{wire.COMPANION_PORT}"
+    gcs: str | None = f"udpout:127.0.0.1:{wire.GCS_PORT}"
+    zenoh_listen: str | None = f"tcp/127.0.0.1:{wire.ZENOH_PORT}"
+    realtime: bool = False
+    wait_for_companion: bool = False
+    personality: str | None = None
+    signing_key: bytes | None = None
+    out: Path | None = None
+    duration: float | None = None
+    renderer: str | None = None
+    max_wall_s: float | None = None
+
+
+@dataclass
+class PlantResult:
+    """How a run ended. exit_code per the module docstring; reason in words."""
+
+    exit_code: int
+    reason: str
+    t: float
+    frames: int = 0
+    counters: dict = field(default_factory=dict)
+    lockstep_timeouts: int = 0
+
+
+def _default_plant_factory(scenario: Scenario, renderer: str | None):
+    from sim.plant import Plant
+
+    return Plant(scenario, renderer=renderer)
+
+
+class PlantLoop:
+    """The imperative shell: owns the plant, the core, the endpoint, zenoh and the tlog."""
+
+    def __init__(self, scenario: Scenario, opts: PlantOptions, plant, core: AutopilotCore,
+                 endpoint_factory: Callable[["PlantLoop"], MavlinkEndpoint], publisher,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.opts = opts
+        self.plant = plant
+        self.core = core
+        self.publisher = publisher
+        self.clock = clock
+        self.endpoint = endpoint_factory(self)
+        self.cfg = ls.LockstepConfig(realtime=opts.realtime, wait_for_companion=opts.wait_for_companion,
+                                     timeout_s=scenario.autopilot.lockstep_timeout)
+        self.publish_wall: OrderedDict[int, float] = OrderedDict()
+        self.latest_stamp_ms: int | None = None
+        self.last_setpoint_wall: float | None = None
+        self.setpoint_latency_ms = math.nan
+        self.latencies_ms: list[float] = []
+        self.frames = 0
+        self.lockstep_timeouts = 0
+        self.lockstep_waits = 0
+
+    # truth -------------------------------------------------------------------------
+
+    def truth(self) -> tuple[dict, tuple[float, float, float]]:
+        p, c = self.plant, self.core
+        s = p.state()
+        tg = p.target()
+        w = p.wind()
+        d = p.drag()
+        out = c.output
+        n_in_view = int(p.markers_in_view())
+        v = {"t": s.t, "roll": s.euler[0], "pitch": s.euler[1], "yaw": s.euler[2],
+             "p": s.omega_B[0], "q": s.omega_B[1], "r": s.omega_B[2],
+             "target_yaw": tg.yaw, "target_yaw_rate": tg.yaw_rate, "wind_gate": w.gate,
+             "inner_steps": c.inner_steps, "thrust_sat_steps": c.thrust_sat_steps,
+             "torque_sat_steps": c.torque_sat_steps, "markers_in_view": n_in_view,
+             "all_in_view": float(n_in_view == 4), "offboard": float(c.offboard),
+             "crashed": float(bool(p.crashed)), "setpoint_latency_ms": self.setpoint_latency_ms,
+             "thrust": out.thrust if out else 0.0,
+             "torque_x": out.torque_B[0] if out else 0.0, "torque_y": out.torque_B[1] if out else 0.0,
+             "torque_z": out.torque_B[2] if out else 0.0,
+             "roll_d": c.target.roll, "pitch_d": c.target.pitch, "yaw_d": c.target.yaw}
+        for prefix, vec in (("target_pos", tg.pos), ("target_vel", tg.vel), ("target_acc", tg.acc),
+                            ("pos", s.pos), ("vel", s.vel), ("wind_mean", w.mean), ("wind_gust", w.gust),
+                            ("wind", w.wind), ("drag", tuple(float(x) for x in d))):
+            for axis, val in zip("ned", vec):
+                v[f"{prefix}_{axis}"] = val
+        return v, tuple(w.wind)
+
+    # MAVLink input -----------------------------------------------------------------------
+
+    def poll(self, timeout_s: float = 0.0) -> None:
+        self.endpoint.poll(timeout_s)
+        for sp in self.core.drain_received():
+            self.last_setpoint_wall = self.clock()
+            if self.latest_stamp_ms is None or sp.stamp_ms > self.latest_stamp_ms:
+                self.latest_stamp_ms = sp.stamp_ms
+            pub = self.publish_wall.get(sp.stamp_ms)
+            if pub is not None:
+                self.setpoint_latency_ms = (self.clock() - pub) * 1e3
+                self.latencies_ms.append(self.setpoint_latency_ms)
+
+    def report(self, events) -> None:
+        """Events of the mode machine -> STATUSTEXT (and a HEARTBEAT on mode/arm changes)."""
+        for ev in events:
+            self.endpoint.statustext(ev.severity, ev.text)
+        if events:
+            self.endpoint.heartbeat_now()
+
+    # camera ------------------------------------------------------------------------------
+
+    def publish_frame(self, t: float, seq: int) -> None:
+        if self.publisher is None:
+            return
+        stamp_us = int(round(t * 1e6))
+        tg = self.plant.target()
+        self.publisher.publish_target(stamp_us, (*tg.pos, *tg.vel, *tg.acc, tg.yaw, tg.yaw_rate))
+        img = self.plant.render()
+        k = self.plant.intrinsics()
+        enc = "mono8" if img.ndim == 2 else "bgr8"
+        hdr = wire.FrameHeader(seq, stamp_us, int(k.width), int(k.height), enc, float(k.fx), float(k.fy),
+                               float(k.cx), float(k.cy))
+        self.publisher.publish_frame(hdr, img)
+        self.publish_wall[ls.stamp_ms(t)] = self.clock()
+        while len(self.publish_wall) > 200:
+            self.publish_wall.popitem(last=False)
+        self.frames += 1
+
+    # the loop -------------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> PlantResult:
+        """The loop. At every inner time t: read MAVLink, advance the modes, send the telemetry
+        due at t; at a camera tick also publish frame k, wait (lockstep) and pace; then the
+        inner loop computes thrust and torques held over the physics substeps to t + 1/inner_hz."""
+        plant, core, ep = self.plant, self.core, self.endpoint
+        sc = core.scenario
+        r = sc.rates
+        dt = plant.dt
+        n_inner = r.physics_hz // r.inner_hz
+        n_frame = r.physics_hz // r.outer_hz
+        inner_dt = 1.0 / r.inner_hz
+        duration = self.opts.duration if self.opts.duration is not None else sc.duration
+        n_total = int(round(duration * r.physics_hz))
+        wall0 = self.clock()
+        anchor: ls.PaceAnchor | None = None
+        thrust, torque = 0.0, (0.0, 0.0, 0.0)
+        awaited: int | None = None
+        i = 0
+        log.info("plant: %s, %s, personality %s, %.1f s of simulation",
+                 "realtime" if self.cfg.realtime else "lockstep",
+                 "waiting for the companion" if self.cfg.wait_for_companion else "starting",
+                 core.pers.name, duration)
+        while True:
+            if stop.is_set():
+                return self._result(EXIT_OK, "stopped", plant.t)
+            if self.opts.max_wall_s is not None and self.clock() - wall0 > self.opts.max_wall_s:
+                return self._result(EXIT_OK, "wall-time limit", plant.t)
+            inner_tick, frame_tick = i % n_inner == 0, i % n_frame == 0
+            if inner_tick or frame_tick:
+                t = i * dt
+                state = plant.state()
+                core.t, core.state = t, state
+                self.poll()
+                if inner_tick:
+                    self.report(core.update_modes(state, t, bool(plant.on_ground)))
+                ep.send_due(core.snapshot())
+                if frame_tick:
+                    self.publish_frame(t, i // n_frame)
+                    if i >= n_total:
+                        return self._result(EXIT_OK, "duration reached", t)
+                    if not self._wait_for_setpoint(t, i // n_frame, awaited, stop):
+                        return self._result(EXIT_OK, "stopped", t)
+                    core.activate(None if self.cfg.realtime else awaited)
+                    awaited = ls.stamp_ms(t)
+                    anchor = self._pace(anchor, t, stop)
+                elif self.cfg.realtime:
+                    core.activate(None)
+                if inner_tick:
+                    thrust, torque = core.control(state, inner_dt)
+            plant.step(thrust, torque)
+            i += 1
+            if plant.crashed:
+                core.t, core.state = plant.t, plant.state()
+                msg = f"vehicle crashed at t = {plant.t:.2f} s: {plant.crash_reason}"
+                log.error(msg)
+                ep.statustext(MAV_SEVERITY_EMERGENCY, f"CRASH: {plant.crash_reason}"[:50])
+                ep.send_truth_now(core.snapshot())
+                return self._result(EXIT_CRASH, msg, plant.t)
+
+    def _wait_for_setpoint(self, t: float, k: int, awaited: int | None, stop: threading.Event) -> bool:
+        """Lockstep wait before stepping past t (DESIGN §4); False if stopped meanwhile."""
+        wait_start = None
+        last_republish = self.clock()
+        while True:
+            now = self.clock()
+            d = ls.decide(self.cfg, awaited_ms=awaited, latest_stamp_ms=self.latest_stamp_ms,
+                          last_setpoint_wall=self.last_setpoint_wall, now_wall=now,
+                          wait_started_wall=wait_start)
+            if d is ls.Decision.STEP:
+                if wait_start is not None and (self.latest_stamp_ms is None or self.latest_stamp_ms < awaited):
+                    self.lockstep_timeouts += 1  # timed out, or the companion stopped streaming
+                return True
+            if stop.is_set():
+                return False
+            if d is ls.Decision.WAIT and wait_start is None:
+                wait_start = now
+                self.lockstep_waits += 1
+            if d is ls.Decision.HOLD and now - last_republish >= HOLD_REPUBLISH_S:
+                self.publish_frame(t, k)  # a companion that joined late gets frame 0 again
+                last_republish = now
+            self.poll(0.002)
+            self.endpoint.keepalive(self.core.snapshot())
+
+    def _pace(self, anchor: ls.PaceAnchor | None, t: float, stop: threading.Event) -> ls.PaceAnchor | None:
+        """Sleep (reading MAVLink meanwhile) so sim time follows the wall clock when paced."""
+        if not ls.paced(self.cfg, last_setpoint_wall=self.last_setpoint_wall, now_wall=self.clock()):
+            return None
+        anchor, delay = ls.pace(anchor, t, self.clock())
+        end = self.clock() + delay
+        while not stop.is_set():
+            remaining = end - self.clock()
+            if remaining <= 0:
+                break
+            self.poll(min(remaining, 0.05))
+            self.endpoint.keepalive(self.core.snapshot())
+        return anchor
+
+    def _result(self, code: int, reason: str, t: float) -> PlantResult:
+        c = self.endpoint.counters
+        return PlantResult(code, reason, t, self.frames, dict(vars(c)), self.lockstep_timeouts)
+
+
+def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event | None = None,
+              plant_factory=_default_plant_factory, ready: Callable[[PlantLoop], None] | None = None
+              ) -> PlantResult:
+    """Run the plant until the duration, ``stop``, a crash or ``opts.max_wall_s``.
+
+    plant_factory(scenario, renderer) builds the physics (tests may pass a lighter one);
+    ready(loop) is called once everything is open (tests read ports and counters from it).
+    Writes flight.tlog and scenario.toml in opts.out (created if missing) when given.
+    """
+    stop = stop or threading.Event()
+    personality = opts.personality or scenario.autopilot.personality
+    if personality != scenario.autopilot.personality:
+        from flightcore.config import replace
+
+        scenario = replace(scenario, autopilot=replace(scenario.autopilot, personality=personality))
+    tlog = None
+    if opts.out is not None:
+        out = Path(opts.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "scenario.toml").write_text(dump_scenario(scenario))
+        tlog = TlogWriter(out / "flight.tlog")
+    renderer = opts.renderer
+    plant = plant_factory(scenario, renderer)
+    links: list[UdpLink] = []
+    publisher = None
+    endpoint = None
+    try:
+        links.append(UdpLink(opts.mavlink, "mavlink"))
+        if opts.gcs:
+            links.append(UdpLink(opts.gcs, "gcs"))
+        core = AutopilotCore(scenario, personality, plant.state())
+        if opts.zenoh_listen and renderer != "none":
+            from autopilot.zenoh_io import FramePublisher
+
+            publisher = FramePublisher(opts.zenoh_listen, blocking=not opts.realtime)
+
+        def make_endpoint(loop: PlantLoop) -> MavlinkEndpoint:
+            return MavlinkEndpoint(links, core, tlog, rates=lambda: core.scenario.autopilot,
+                                   truth=loop.truth, personality=personality, signing_key=opts.signing_key)
+
+        loop = PlantLoop(scenario, opts, plant, core, make_endpoint, publisher)
+        endpoint = loop.endpoint
+        if ready is not None:
+            ready(loop)
+        result = loop.run(stop)
+        log.info("plant: %s at t = %.2f s (%d frames, counters %s)", result.reason, result.t, result.frames,
+                 {k: v for k, v in result.counters.items() if v})
+        return result
+    finally:
+        if publisher is not None:
+            publisher.close()
+        for link in links:
+            link.close()
+        if tlog is not None:
+            tlog.close()
+        plant.close()
+
+
+# ------------------------------------------------------------------------------------------
+# command line
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="paper", help="scenario name or TOML file (default: paper)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--mavlink", default=PlantOptions.mavlink,
+                   help=f"companion link (default {PlantOptions.mavlink})")
+    p.add_argument("--gcs", default=PlantOptions.gcs, help=f"GCS link (default {PlantOptions.gcs}; 'none' = off)")
+    p.add_argument("--zenoh-listen", default=PlantOptions.zenoh_listen,
+                   help=f"zenoh endpoint to listen on (default {PlantOptions.zenoh_listen}; 'none' = off)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", action="store_true", help="pace to the wall clock, never wait")
+    mode.add_argument("--lockstep", action="store_true", help="lockstep with the companion (default)")
+    p.add_argument("--wait-for-companion", action="store_true",
+                   help="hold simulation time at 0 until the first setpoint arrives")
+    p.add_argument("--personality", choices=("px4", "ardupilot"), default=None,
+                   help="autopilot personality (default: the scenario's autopilot.personality)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key: 32 raw bytes or 64 hex characters")
+    p.add_argument("--out", default="runs/plant", help="output folder (flight.tlog, scenario.toml, plant.log)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--renderer", choices=("fast", "pybullet", "none"), default=None,
+                   help="camera renderer (default: the scenario's; none = no frames)")
+
+
+def main(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(out / "plant.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    if root.level > logging.INFO or root.level == logging.NOTSET:
+        root.setLevel(logging.INFO)
+    try:
+        scenario = load_scenario(args.scenario, args.set)
+        key = None
+        if args.signing_key:
+            try:
+                key = load_signing_key(args.signing_key)
+            except (OSError, ValueError) as exc:
+                raise ConfigError(f"--signing-key: {exc}") from None
+        if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+            raise ConfigError(f"--duration {args.duration!r} must be a positive number of seconds")
+        opts = PlantOptions(
+            mavlink=args.mavlink, gcs=None if args.gcs in (None, "", "none") else args.gcs,
+            zenoh_listen=None if args.zenoh_listen in (None, "", "none") else args.zenoh_listen,
+            realtime=args.realtime, wait_for_companion=args.wait_for_companion,
+            personality=args.personality, signing_key=key, out=out, duration=args.duration,
+            renderer=args.renderer)
+        stop = threading.Event()
+        got: list[int] = []
+
+        def on_signal(signum, _frame):
+            got.append(signum)
+            stop.set()
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            result = run_plant(scenario, opts, stop=stop)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+        if result.exit_code == EXIT_CRASH:
+            log.error("skyservo plant: %s", result.reason)
+            return EXIT_CRASH
+        if got and got[0] == signal.SIGINT:
+            return EXIT_INTERRUPT
+        return EXIT_OK
+    finally:
+        root.removeHandler(handler)
+        handler.close()

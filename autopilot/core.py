@@ -1,0 +1,207 @@
+"""The emulated flight controller between the MAVLink endpoint and the physics (no I/O).
+
+Holds the mode state machine (:mod:`autopilot.modes`), the inner attitude loop
+(:mod:`autopilot.attitude_control`), the hold/land controllers (:mod:`autopilot.position_hold`),
+the thrust semantics (:mod:`autopilot.thrust`) and the parameter table
+(:mod:`autopilot.params`). It implements :class:`autopilot.mavlink_endpoint.VehicleHandler`.
+Simulation time comes in explicitly (``self.t`` is set by the plant loop); wall time only
+appears as the reception stamp carried by a setpoint.
+
+Setpoints are *received* (proof of life, counted at once) and *activated* separately: the plant
+loop calls :meth:`AutopilotCore.activate` when a setpoint may drive the vehicle (in
+lockstep at the next camera tick: one frame of actuation delay; in real time at once).
+"""
+
+from __future__ import annotations
+
+from autopilot import modes
+from autopilot.attitude_control import AttitudeOutput, AttitudeTarget, attitude_control, initial_controller_state
+from autopilot.mavlink_endpoint import AttitudeSetpoint, VehicleSnapshot
+from autopilot.params import ParamTable
+from autopilot.position_hold import hold_position, land, level_hold_altitude
+from autopilot.thrust import ardupilot_thrust, climb_rate_thrust, px4_thrust_newton
+from flightcore.config import Scenario
+from flightcore.frames import euler_from_quat, quat_from_euler
+from flightcore.state import VehicleState
+
+# MAV_LANDED_STATE
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_LANDING = 1, 2, 4
+
+
+class AutopilotCore:
+    """Mode logic + inner loop of the emulated autopilot.
+
+    scenario : the resolved scenario (parameters set over MAVLink replace it, see
+    :attr:`scenario`). personality : "px4" | "ardupilot". state : initial vehicle state.
+    """
+
+    def __init__(self, scenario: Scenario, personality: str, state: VehicleState) -> None:
+        self.pers = modes.personality(personality)
+        self._params = ParamTable.for_scenario(scenario, personality)
+        self.t = state.t
+        self.state = state
+        self.on_ground = False
+        self.ms = modes.initial_mode_state(self.pers, scenario.initial.armed, state.t)
+        self.ctrl = initial_controller_state(scenario.inner, state)
+        self.received: list[AttitudeSetpoint] = []   # drained by the plant loop
+        self.pending: list[AttitudeSetpoint] = []    # received, not yet activated (arrival order)
+        self.latest: AttitudeSetpoint | None = None  # newest received
+        self.active: AttitudeSetpoint | None = None  # drives OFFBOARD
+        self.target = AttitudeTarget(0.0, 0.0, float(state.euler[2]), 0.0)
+        self.output: AttitudeOutput | None = None
+        self.inner_steps = 0
+        self.thrust_sat_steps = 0
+        self.torque_sat_steps = 0
+        self.home = (float(state.pos[0]), float(state.pos[1]), 0.0)
+        self.arm_events = 0
+
+    # ------------------------------------------------------------- parameters
+
+    @property
+    def scenario(self) -> Scenario:
+        return self._params.scenario
+
+    @property
+    def params(self) -> ParamTable:
+        return self._params
+
+    def set_params(self, table: ParamTable) -> None:
+        self._params = table
+
+    # ------------------------------------------------------------- VehicleHandler
+
+    def snapshot(self) -> VehicleSnapshot:
+        base, custom = self.pers.heartbeat_fields(self.ms.mode, self.ms.armed)
+        tgt = self.target
+        if self.on_ground:
+            landed = LANDED_ON_GROUND
+        elif self.ms.armed and modes.control_source(self.ms, self.pers) == modes.LAND:
+            landed = LANDED_LANDING
+        else:
+            landed = LANDED_IN_AIR
+        return VehicleSnapshot(
+            state=self.state, autopilot=self.pers.autopilot_type, base_mode=base, custom_mode=custom,
+            system_status=modes.system_status(self.ms), landed_state=landed,
+            target_q=quat_from_euler(tgt.roll, tgt.pitch, tgt.yaw), target_rates=(0.0, 0.0, 0.0),
+            target_thrust_norm=tgt.thrust / self.scenario.vehicle.thrust_max, home=self.home)
+
+    def command_arm(self, arm: bool, force: bool) -> tuple[int, str]:
+        self.ms, result, reason = modes.request_arm(self.ms, arm, force, self.on_ground, self.t)
+        if result == modes.ACCEPTED and arm and self.output is None:
+            self.ctrl = initial_controller_state(self.scenario.inner, self.state)
+        return result, reason
+
+    def command_mode(self, base_mode: int, custom_mode: int) -> tuple[int, str]:
+        name = self.pers.decode_mode(base_mode, custom_mode)
+        if name is None:
+            return modes.DENIED, f"unknown {self.pers.name} mode {custom_mode}"
+        self.ms, result, reason = modes.request_mode(self.ms, name, self.t, self.scenario.autopilot, self.pers)
+        if result == modes.ACCEPTED and self.pers.behaviour(name) == modes.OFFBOARD and self.active is None:
+            self.active = self.latest
+        return result, reason
+
+    def command_land(self) -> tuple[int, str]:
+        self.ms, result, reason = modes.request_mode(self.ms, self.pers.land_mode, self.t,
+                                                     self.scenario.autopilot, self.pers)
+        return result, reason
+
+    def setpoint(self, sp: AttitudeSetpoint) -> bool:
+        """A wire-valid setpoint: check thrust semantics, record proof of life."""
+        if not -1.0 <= sp.thrust_norm <= 1.0:
+            return False
+        self.ms = modes.on_setpoint(self.ms, self.t, self.scenario.autopilot)
+        self.received.append(sp)
+        self.pending.append(sp)
+        if len(self.pending) > 64:
+            del self.pending[:-64]
+        self.latest = sp
+        return True
+
+    # ------------------------------------------------------------- loop hooks
+
+    def activate(self, max_stamp_ms: int | None = None) -> None:
+        """Let the newest pending setpoint stamped <= max_stamp_ms drive OFFBOARD from now on.
+
+        max_stamp_ms None (real time): the newest received. In lockstep the loop passes the
+        stamp of the previous frame, so a setpoint computed from the current frame that already
+        arrived waits for the next tick (exactly one frame of actuation delay). Setpoints stamped
+        more than 1 s ahead of max_stamp_ms are not frame stamps (a client with its own clock)
+        and are applied as they come.
+        """
+        if not self.pending:
+            return
+        if max_stamp_ms is None:
+            self.active, self.pending = self.pending[-1], []
+            return
+        due = [i for i, sp in enumerate(self.pending)
+               if sp.stamp_ms <= max_stamp_ms or sp.stamp_ms > max_stamp_ms + 1000]
+        if due:
+            last = due[-1]
+            self.active = self.pending[last]
+            self.pending = self.pending[last + 1:]
+
+    def drain_received(self) -> list[AttitudeSetpoint]:
+        out, self.received = self.received, []
+        return out
+
+    def _offboard_target(self, state: VehicleState) -> AttitudeTarget:
+        sp = self.active
+        sc = self.scenario
+        if sp is None:  # entered offboard without an activated setpoint yet: keep the last target
+            return self.target
+        roll, pitch, yaw = euler_from_quat(sp.q)
+        if self.pers.name == "px4":
+            thrust = px4_thrust_newton(sp.thrust_norm, sc.vehicle)
+        else:
+            cmd = ardupilot_thrust(sp.thrust_norm, sc.autopilot.guided_options, sc.vehicle, sc.autopilot)
+            thrust = cmd.thrust if cmd.thrust is not None else climb_rate_thrust(
+                cmd.climb_rate, state, sc.vehicle, sc.autopilot.hold_kv)
+        return AttitudeTarget(roll, pitch, yaw, thrust)
+
+    def update_modes(self, state: VehicleState, t: float, on_ground: bool) -> list[modes.Event]:
+        """Advance failsafes and the LAND touchdown to simulation time t (every inner period).
+
+        Returns the events (the loop turns them into STATUSTEXT at once)."""
+        self.t, self.state, self.on_ground = t, state, on_ground
+        self.ms, events = modes.tick(self.ms, t, self.scenario.autopilot, self.pers, landed=on_ground)
+        return events
+
+    def control(self, state: VehicleState, dt: float) -> tuple[float, tuple[float, float, float]]:
+        """One inner period: the current source's attitude target, then SGASMC.
+
+        Returns (thrust [N], torque_B [N m]) to hold over the physics substeps of this period.
+        """
+        sc = self.scenario
+        ap = sc.autopilot
+        source = modes.control_source(self.ms, self.pers)
+        if source == "idle":
+            self.target = AttitudeTarget(0.0, 0.0, float(state.euler[2]), 0.0)
+            self.ctrl = initial_controller_state(sc.inner, state)
+            self.output = None
+            return 0.0, (0.0, 0.0, 0.0)
+        if source != modes.OFFBOARD:
+            self.ms = modes.ensure_hold_point(self.ms, state)
+            hp, hy = self.ms.hold_point, self.ms.hold_yaw
+            if source == modes.HOLD:
+                self.target = hold_position(state, hp, hy, ap, sc.vehicle)
+            elif source == modes.LAND:
+                self.target = land(state, (hp[0], hp[1]), hy, ap, sc.vehicle)
+            else:  # level_hold_altitude
+                self.target = level_hold_altitude(state, hp[2], hy, ap, sc.vehicle)
+        else:
+            self.target = self._offboard_target(state)
+        out, self.ctrl = attitude_control(state, self.target, self.ctrl, sc.inner, sc.vehicle, dt)
+        self.output = out
+        self.inner_steps += 1
+        self.thrust_sat_steps += int(out.saturated_thrust)
+        self.torque_sat_steps += int(out.saturated_torque)
+        return out.thrust, out.torque_B
+
+    @property
+    def offboard(self) -> bool:
+        return modes.control_source(self.ms, self.pers) == modes.OFFBOARD
+
+    @property
+    def mode(self) -> str:
+        return self.ms.mode
+

@@ -1,0 +1,101 @@
+"""Lockstep and pacing decisions of the plant loop (pure functions of explicit inputs).
+
+DESIGN §4: one frame of actuation delay. The setpoint computed from frame k (stamped t_k, in
+whole milliseconds) is applied from t_{k+1}; the plant renders and publishes frame k+1 while the
+companion works on frame k. Before stepping past t_{k+1} the plant waits — at most
+``timeout_s`` of wall time — for the setpoint stamped round(t_k ms), but only while a companion
+is streaming (a setpoint received within the last ``streaming_window_s`` of wall time).
+Otherwise it advances at wall-clock pace, so failsafes fire in simulation time as on a real
+vehicle. ``wait_for_companion`` holds simulation time at 0 until the first setpoint. In
+``realtime`` mode nothing waits and the loop is paced to the wall clock.
+
+Times: ``*_wall`` are wall-clock seconds (any monotonic origin), ``sim_t`` simulation seconds,
+stamps integer milliseconds of simulation time.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+STREAMING_WINDOW_S = 1.0
+
+
+class Decision(enum.Enum):
+    HOLD = "hold"      # --wait-for-companion and no setpoint yet: simulation time stays at 0
+    WAIT = "wait"      # lockstep: frame k's setpoint is due and the companion is streaming
+    STEP = "step"      # advance the simulation by one camera period
+
+
+@dataclass(frozen=True)
+class LockstepConfig:
+    """realtime : pace to wall clock, never wait. timeout_s : bound of one WAIT [s of wall time]."""
+
+    realtime: bool = False
+    wait_for_companion: bool = False
+    timeout_s: float = 0.5
+    streaming_window_s: float = STREAMING_WINDOW_S
+
+
+def stamp_ms(t: float) -> int:
+    """Frame stamp in whole milliseconds: round(t * 1000), the rounding both sides use."""
+    return int(round(t * 1000.0))
+
+
+def companion_streaming(last_setpoint_wall: float | None, now_wall: float,
+                        window_s: float = STREAMING_WINDOW_S) -> bool:
+    """True iff a setpoint arrived within the last ``window_s`` of wall time."""
+    return last_setpoint_wall is not None and now_wall - last_setpoint_wall <= window_s
+
+
+def decide(cfg: LockstepConfig, *, awaited_ms: int | None, latest_stamp_ms: int | None,
+           last_setpoint_wall: float | None, now_wall: float,
+           wait_started_wall: float | None) -> Decision:
+    """What the loop does before stepping past the current camera tick.
+
+    awaited_ms : stamp of the setpoint that must be applied from now on (frame k-1's when the
+        loop stands at t_k), None at the first tick (nothing is due yet).
+    latest_stamp_ms : the largest setpoint stamp received so far (None if none).
+    last_setpoint_wall : wall time of the last valid setpoint (None if none).
+    wait_started_wall : when the current WAIT began (None if not waiting yet).
+    """
+    if cfg.wait_for_companion and latest_stamp_ms is None:
+        return Decision.HOLD
+    if cfg.realtime or awaited_ms is None:
+        return Decision.STEP
+    if latest_stamp_ms is not None and latest_stamp_ms >= awaited_ms:
+        return Decision.STEP
+    if not companion_streaming(last_setpoint_wall, now_wall, cfg.streaming_window_s):
+        return Decision.STEP
+    if wait_started_wall is not None and now_wall - wait_started_wall >= cfg.timeout_s:
+        return Decision.STEP  # bounded wait: give up on this frame's setpoint
+    return Decision.WAIT
+
+
+def paced(cfg: LockstepConfig, *, last_setpoint_wall: float | None, now_wall: float) -> bool:
+    """True when the loop must follow the wall clock (realtime, or no companion streaming)."""
+    return cfg.realtime or not companion_streaming(last_setpoint_wall, now_wall, cfg.streaming_window_s)
+
+
+@dataclass(frozen=True)
+class PaceAnchor:
+    """Sim time ``sim_t0`` corresponds to wall time ``wall_t0`` while paced."""
+
+    sim_t0: float
+    wall_t0: float
+
+
+def pace(anchor: PaceAnchor | None, sim_t: float, now_wall: float,
+         max_lag_s: float = 0.25) -> tuple[PaceAnchor, float]:
+    """(anchor, seconds to sleep) so that sim time advances at wall-clock pace.
+
+    A missing anchor (pacing just began) anchors at (sim_t, now_wall). When the loop lags the
+    wall clock by more than ``max_lag_s`` (slow renderer), it re-anchors instead of running
+    fast to catch up.
+    """
+    if anchor is None:
+        return PaceAnchor(sim_t, now_wall), 0.0
+    delay = (sim_t - anchor.sim_t0) - (now_wall - anchor.wall_t0)
+    if delay < -max_lag_s:
+        return PaceAnchor(sim_t, now_wall), 0.0
+    return anchor, max(0.0, delay)

@@ -1,0 +1,157 @@
+"""The emulated autopilot's MAVLink parameter table (pure; no I/O).
+
+A fixed list of REAL32 parameters, each bound to one scenario key, so a value set over
+MAVLink (PARAM_SET) becomes a new :class:`~flightcore.config.Scenario` that the plant loop
+uses from its next step on ("changes take effect in flight"). The list never changes after
+start (the MAVLink parameter protocol requires a stable set); the ArduPilot personality adds
+GUID_OPTIONS and GUID_TIMEOUT at the end. Documented in docs/wire.md.
+
+Encoding: every value is MAV_PARAM_TYPE_REAL32 (9), identical for PX4's bytewise and
+ArduPilot's C-cast conventions. Integer-valued parameters (GUID_OPTIONS) must be whole numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from flightcore.config import Scenario
+
+MAV_PARAM_TYPE_REAL32 = 9
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter.
+
+    name : MAVLink param_id (<= 16 characters).
+    path : scenario key path, e.g. ("inner", "roll", "lambda1").
+    lo, hi : accepted range, inclusive unless lo_open (then value must be > lo).
+    unit, doc : for docs/wire.md and STATUSTEXT messages.
+    integer : value must be a whole number (stored as int in the scenario).
+    """
+
+    name: str
+    path: tuple[str, ...]
+    lo: float
+    hi: float
+    unit: str
+    doc: str
+    lo_open: bool = False
+    integer: bool = False
+
+    def check(self, value: float) -> str | None:
+        """None if ``value`` is acceptable, else the reason (names the parameter and the range)."""
+        if not math.isfinite(value):
+            return f"{self.name} refused: {value} is not finite"
+        if value < self.lo or (self.lo_open and value <= self.lo) or value > self.hi:
+            lo = "(" if self.lo_open else "["
+            unit = "" if self.unit == "-" else f" {self.unit}"
+            return f"{self.name} refused: {value:g} not in {lo}{self.lo:g}, {self.hi:g}]{unit}"
+        if self.integer and value != round(value):
+            return f"{self.name} refused: {value:g} is not a whole number"
+        return None
+
+
+def _gains(axis: str, key: str) -> tuple[ParamSpec, ...]:
+    letter = axis[0].upper()
+    return (
+        ParamSpec(f"ATT_{letter}_LAM1", ("inner", axis, "lambda1"), 0.0, 100.0, "-",
+                  f"inner {axis} NSFT lambda1 (Eq. (34))", lo_open=True),
+        ParamSpec(f"ATT_{letter}_LAM2", ("inner", axis, "lambda2"), 0.0, 100.0, "s^(chi/xi)",
+                  f"inner {axis} NSFT lambda2 (Eq. (34))", lo_open=True),
+        ParamSpec(f"ATT_{letter}_ALPHA", ("inner", axis, "alpha"), 0.0, 1e4, "-",
+                  f"inner {axis} adaptive-gain alpha (Eq. (40)/(41))", lo_open=True),
+        ParamSpec(f"ATT_{letter}_BETA", ("inner", axis, "beta"), 0.0, 1e4, "-",
+                  f"inner {axis} adaptive-gain beta (Eq. (40)/(41))", lo_open=True),
+    )
+
+
+COMMON_PARAMS: tuple[ParamSpec, ...] = (
+    *_gains("roll", "r"), *_gains("pitch", "p"), *_gains("yaw", "y"),
+    ParamSpec("TORQUE_MAX", ("vehicle", "torque_max"), 0.0, 10.0, "N m",
+              "per-axis torque saturation of the inner loop", lo_open=True),
+    ParamSpec("THRUST_MAX", ("vehicle", "thrust_max"), 0.0, 1000.0, "N",
+              "collective thrust limit; SET_ATTITUDE_TARGET thrust 1.0 = this", lo_open=True),
+    ParamSpec("COM_OF_LOSS_T", ("autopilot", "offboard_loss_timeout"), 0.0, 60.0, "s",
+              "PX4 offboard-loss timeout: no setpoint for this long leaves OFFBOARD for HOLD"),
+    ParamSpec("HOLD_KP", ("autopilot", "hold_kp"), 0.0, 100.0, "1/s", "hold-mode position gain"),
+    ParamSpec("HOLD_KV", ("autopilot", "hold_kv"), 0.0, 100.0, "1/s", "hold-mode velocity gain"),
+    ParamSpec("SR_ATT_HZ", ("autopilot", "attitude_hz"), 0.0, 1000.0, "Hz",
+              "ATTITUDE and ATTITUDE_QUATERNION rate (sim time; 0 = off)"),
+    ParamSpec("SR_POS_HZ", ("autopilot", "position_hz"), 0.0, 1000.0, "Hz",
+              "LOCAL_POSITION_NED rate (sim time; 0 = off)"),
+    ParamSpec("SR_ATT_TGT_HZ", ("autopilot", "attitude_target_hz"), 0.0, 1000.0, "Hz",
+              "ATTITUDE_TARGET rate (sim time; 0 = off)"),
+    ParamSpec("SR_TRUTH_HZ", ("autopilot", "truth_hz"), 0.0, 1000.0, "Hz",
+              "simulation-truth DEBUG_FLOAT_ARRAY and WIND_COV rate (sim time; 0 = off)"),
+)
+
+ARDUPILOT_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("GUID_OPTIONS", ("autopilot", "guided_options"), 0.0, 65535.0, "-",
+              "bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust, else a climb-rate command",
+              integer=True),
+    ParamSpec("GUID_TIMEOUT", ("autopilot", "guided_timeout"), 0.0, 60.0, "s",
+              "GUIDED_NOGPS attitude timeout: then level and hold altitude"),
+)
+
+
+def param_specs(personality: str) -> tuple[ParamSpec, ...]:
+    """The fixed parameter list of a personality ("px4" or "ardupilot")."""
+    if personality == "ardupilot":
+        return COMMON_PARAMS + ARDUPILOT_PARAMS
+    if personality == "px4":
+        return COMMON_PARAMS
+    raise ValueError(f"unknown personality {personality!r} (px4, ardupilot)")
+
+
+def _get(obj: object, path: tuple[str, ...]) -> object:
+    for part in path:
+        obj = getattr(obj, part)
+    return obj
+
+
+def _set(obj: object, path: tuple[str, ...], value: object) -> object:
+    if len(path) == 1:
+        return dataclasses.replace(obj, **{path[0]: value})
+    child = getattr(obj, path[0])
+    return dataclasses.replace(obj, **{path[0]: _set(child, path[1:], value)})
+
+
+@dataclass(frozen=True)
+class ParamTable:
+    """The parameter list bound to a scenario. Immutable: :meth:`set` returns a new table."""
+
+    specs: tuple[ParamSpec, ...]
+    scenario: Scenario
+
+    @classmethod
+    def for_scenario(cls, scenario: Scenario, personality: str) -> "ParamTable":
+        return cls(param_specs(personality), scenario)
+
+    @property
+    def count(self) -> int:
+        return len(self.specs)
+
+    def index(self, name: str) -> int:
+        """Index of ``name`` (MAVLink param ids are case-sensitive); -1 if unknown."""
+        for i, s in enumerate(self.specs):
+            if s.name == name:
+                return i
+        return -1
+
+    def value(self, index: int) -> float:
+        return float(_get(self.scenario, self.specs[index].path))
+
+    def set(self, name: str, value: float) -> tuple["ParamTable", str | None]:
+        """(new table, None) on success; (self, reason) when refused (unknown or out of range)."""
+        i = self.index(name)
+        if i < 0:
+            return self, f"{name} refused: unknown parameter"
+        spec = self.specs[i]
+        reason = spec.check(float(value))
+        if reason is not None:
+            return self, reason
+        stored: object = int(round(value)) if spec.integer else float(value)
+        return ParamTable(self.specs, _set(self.scenario, spec.path, stored)), None

@@ -1,0 +1,74 @@
+"""Lockstep decisions (DESIGN §4) and wall-clock pacing, as pure functions."""
+
+from __future__ import annotations
+
+import pytest
+
+from autopilot.lockstep import Decision, LockstepConfig, PaceAnchor, companion_streaming, decide, pace, paced, stamp_ms
+
+LOCK = LockstepConfig(timeout_s=0.5)
+
+
+def _d(cfg=LOCK, awaited=20, latest=0, last_wall=9.9, now=10.0, started=None):
+    return decide(cfg, awaited_ms=awaited, latest_stamp_ms=latest, last_setpoint_wall=last_wall,
+                  now_wall=now, wait_started_wall=started)
+
+
+def test_stamp_rounding_matches_both_sides():
+    assert stamp_ms(0.02) == 20
+    assert stamp_ms(0.06) == 60       # 0.06 * 1000 = 59.99999... in binary
+    assert stamp_ms(1.0049) == 1005 and stamp_ms(1.0051) == 1005
+    assert [stamp_ms(k / 50) for k in range(5000)] == [20 * k for k in range(5000)]
+
+
+def test_streaming_window():
+    assert not companion_streaming(None, 5.0)
+    assert companion_streaming(4.0, 5.0)          # exactly one second ago
+    assert not companion_streaming(3.999, 5.0)
+
+
+def test_waits_for_the_due_setpoint_while_streaming():
+    assert _d() is Decision.WAIT
+    assert _d(latest=20) is Decision.STEP          # frame k-1's setpoint arrived
+    assert _d(latest=40) is Decision.STEP          # a newer one too
+    assert _d(latest=None) is Decision.WAIT
+
+
+def test_wait_is_bounded_by_the_timeout():
+    assert _d(started=9.6, now=10.0) is Decision.WAIT
+    assert _d(started=9.5, now=10.0) is Decision.STEP
+
+
+def test_no_companion_means_no_wait():
+    assert _d(last_wall=None, latest=None) is Decision.STEP
+    assert _d(last_wall=8.9, now=10.0) is Decision.STEP   # stopped streaming > 1 s ago
+
+
+def test_first_tick_and_realtime_never_wait():
+    assert _d(awaited=None) is Decision.STEP
+    assert _d(cfg=LockstepConfig(realtime=True)) is Decision.STEP
+
+
+def test_wait_for_companion_holds_until_first_setpoint():
+    cfg = LockstepConfig(wait_for_companion=True)
+    assert _d(cfg=cfg, awaited=None, latest=None, last_wall=None) is Decision.HOLD
+    assert _d(cfg=cfg, awaited=None, latest=0, last_wall=9.99) is Decision.STEP
+    # once started it behaves like plain lockstep
+    assert _d(cfg=cfg, awaited=20, latest=0) is Decision.WAIT
+
+
+def test_paced_only_without_a_streaming_companion_or_in_realtime():
+    assert paced(LOCK, last_setpoint_wall=None, now_wall=3.0)
+    assert not paced(LOCK, last_setpoint_wall=2.5, now_wall=3.0)
+    assert paced(LockstepConfig(realtime=True), last_setpoint_wall=2.5, now_wall=3.0)
+
+
+def test_pace_follows_the_wall_clock():
+    a, d = pace(None, 1.0, 100.0)
+    assert a == PaceAnchor(1.0, 100.0) and d == 0.0
+    a2, d = pace(a, 1.02, 100.005)
+    assert a2 is a and d == pytest.approx(0.015)
+    _, d = pace(a, 1.02, 100.03)                  # behind by 10 ms: no sleep
+    assert d == 0.0
+    a3, d = pace(a, 1.02, 101.0)                  # far behind: re-anchor, no burst
+    assert a3 == PaceAnchor(1.02, 101.0) and d == 0.0
