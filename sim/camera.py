@@ -152,6 +152,16 @@ def texel_to_board(length: float, width: float, px_per_m: float) -> np.ndarray:
                      [0.0, 0.0, 1.0]])
 
 
+def _check_pose(vehicle_pos, vehicle_quat, target: TargetState) -> None:
+    """Reject a non-finite pose or a zero quaternion with a ValueError naming the value."""
+    vals = (*vehicle_pos, *vehicle_quat, *target.pos, target.yaw)
+    if len(vals) != 11 or not all(math.isfinite(float(v)) for v in vals):
+        raise ValueError(f"cannot render: non-finite or malformed pose (vehicle_pos={tuple(vehicle_pos)!r}, "
+                         f"vehicle_quat={tuple(vehicle_quat)!r}, target pos={target.pos!r}, yaw={target.yaw!r})")
+    if sum(float(v) * float(v) for v in vehicle_quat) < 1e-12:
+        raise ValueError(f"cannot render: vehicle_quat={tuple(vehicle_quat)!r} has zero norm")
+
+
 def _board_outline(length: float, width: float) -> np.ndarray:
     """Board outline corners in the board frame [m], (4, 2)."""
     hl, hw = 0.5 * length, 0.5 * width
@@ -216,6 +226,7 @@ class FastRenderer:
         """Render one mono8 frame (H, W) of the board seen from the vehicle pose (NED, body->NED quat)."""
         import cv2
 
+        _check_pose(vehicle_pos, vehicle_quat, target)
         W, H = self.K.width, self.K.height
         G = board_plane_homography(vehicle_pos, vehicle_quat, self.R_BC, self.K, target)
         tex0, _, outline = self._level(0)
@@ -336,6 +347,7 @@ class PyBulletRenderer:
 
     def render(self, vehicle_pos, vehicle_quat, target: TargetState) -> np.ndarray:
         """Render one mono8 frame (H, W) of the board seen from the vehicle pose (NED, body->NED quat)."""
+        _check_pose(vehicle_pos, vehicle_quat, target)
         p = self._p
         orn = p.getQuaternionFromEuler([0.0, 0.0, float(target.yaw)])  # PyBullet (x, y, z, w)
         p.resetBasePositionAndOrientation(self.body_id, [float(v) for v in target.pos], orn,

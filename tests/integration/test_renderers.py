@@ -207,3 +207,8 @@ def test_rotated_camera_mount(detector) -> None:
     finally:
         pyb.close()
         pb.disconnect(cid)
+
+
+def test_pybullet_rejects_bad_pose(renderers) -> None:
+    with pytest.raises(ValueError, match="non-finite"):
+        renderers["pybullet"].render((0.0, 0.0, float("inf")), (1.0, 0.0, 0.0, 0.0), TGT)

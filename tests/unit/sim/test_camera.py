@@ -161,3 +161,15 @@ def test_make_renderer_errors() -> None:
         make_renderer("pybullet", cam, tp)
     with pytest.raises(ValueError, match="'opengl'"):
         make_renderer("opengl", cam, tp)
+
+
+def test_render_rejects_bad_poses() -> None:
+    cam, tp = CameraParams(), TargetParams()
+    r = FastRenderer(cam, tp)
+    tgt = target_state(0.0, tp)
+    with pytest.raises(ValueError, match="nan"):
+        r.render((0.0, float("nan"), -2.5), LEVEL, tgt)
+    with pytest.raises(ValueError, match="zero norm"):
+        r.render((0.0, 0.0, -2.5), (0.0, 0.0, 0.0, 0.0), tgt)
+    with pytest.raises(ValueError, match="inf"):
+        r.render((0.0, 0.0, -2.5), LEVEL, dataclasses.replace(tgt, yaw=math.inf))
