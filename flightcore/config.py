@@ -232,7 +232,7 @@ class CompanionParams:
     engage_after: float = _f(0.5, "s", 0.0, 60.0, doc="frame time of streaming before offboard is requested")
     lost_keep: float = _f(0.3, "s", 0.0, 60.0, doc="keep the last setpoint this long without 4 markers")
     lost_hold: float = _f(3.0, "s", 0.0, 600.0, doc="after this long lost, ask the autopilot for hold")
-    estimator_bandwidth: float = _f(2.0, "rad/s", 0.0, 100.0, lo_open=True,
+    estimator_bandwidth: float = _f(10.0, "rad/s", 0.0, 100.0, lo_open=True,
                                     doc="relative-motion estimator filter bandwidth (estimate mode)")
 
 
