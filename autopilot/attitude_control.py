@@ -21,12 +21,21 @@ Equations (per axis star in {phi, theta, psi}; reference paper-and-physics.md §
 
 Desired angles and their derivatives come from the 2nd-order command filter of
 :mod:`autopilot.command_filter` (omega_n = inner.command_filter_omega, zeta =
-inner.command_filter_zeta), stepped once per inner period with the latest target held. With
+inner.command_filter_zeta), stepped once per inner period with the latest target held, with its
+acceleration limited to COMMAND_ACCEL_FACTOR x torque_max / J per axis (1.22 / 1.05 / 0.83
+rad/s^2 for the paper's vehicle; see :func:`autopilot.command_filter.filter_step_limited`).
+Without a limit a 0.05 rad step asks for 1.3 N m of feed-forward; under the 0.025 N m limit the
+saturated acceleration phase is followed by a saturated deceleration phase and the vehicle first
+rolls 0.018 rad the wrong way (measured in closed loop with PyBullet). The factor is measured,
+not derived: with 0.5 or 1.0 the shaped reference lags so much that the hold controller closed
+around the loop (autopilot.position_hold, paper gains) diverges; 1.5-4 give clean steps (no
+wrong-way motion, no overshoot, 2 % settling 1.8-2.0 s for 0.05 rad) and a stable hold
+(4.3-4.8 s); 2.0 sits in the middle of that range. For smooth commands (the outer loop's 50 Hz
+staircase of slowly varying angles) the limit is inactive and the filter is the exact linear
+one. With
 ``inner.command_filter = false`` the raw target is used with zero desired derivatives (the
-paper's common simplification phi_dd_d = theta_dd_d = 0). Under the 0.025 N m torque limit the
-two differ: a filtered step has a large feed-forward phi_dd_d (omega_n^2 x step) that saturates
-the torque for a few tens of ms, while the unfiltered law starts gently; the issue-5 study
-compares both.
+paper's common simplification phi_dd_d = theta_dd_d = 0); the issue-5 study compares both under
+the 0.025 N m limit.
 
 Frames: Euler ZYX angles (roll, pitch, yaw) of the body FRD frame in NED; torques about the body
 FRD axes [N m]; thrust along -z body [N]. Scalar ``math`` only: this runs at the inner rate in
@@ -38,13 +47,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot.command_filter import FilterState, filter_step, filter_step_angle
+from autopilot.command_filter import FilterState, filter_step_angle_limited, filter_step_limited
 from flightcore.config import ChannelGains, InnerLoop, VehicleParams
 from flightcore.frames import euler_rates, wrap_angle
 from flightcore.sliding_mode import gain_step, iota, nsft_surface, sgasmc
 from flightcore.state import VehicleState
 
 Vec3 = tuple[float, float, float]
+
+COMMAND_ACCEL_FACTOR = 2.0
+"""Command-filter acceleration limit as a multiple of the actuators' torque_max / J (measured)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,9 +193,11 @@ def attitude_control(state: VehicleState, target: AttitudeTarget, ctrl: Attitude
     euler_dot = euler_rates(roll, pitch, p, q, r)  # Eq. (4)/(6)
     if inner.command_filter:
         w, z = inner.command_filter_omega, inner.command_filter_zeta
-        f_r, dd_r = filter_step(ctrl.roll, target.roll, w, z, dt)
-        f_p, dd_p = filter_step(ctrl.pitch, target.pitch, w, z, dt)
-        f_y, dd_y = filter_step_angle(ctrl.yaw, target.yaw, w, z, dt)
+        a = COMMAND_ACCEL_FACTOR * vehicle.torque_max
+        jxx, jyy, jzz = vehicle.inertia
+        f_r, dd_r = filter_step_limited(ctrl.roll, target.roll, w, z, dt, a / jxx)
+        f_p, dd_p = filter_step_limited(ctrl.pitch, target.pitch, w, z, dt, a / jyy)
+        f_y, dd_y = filter_step_angle_limited(ctrl.yaw, target.yaw, w, z, dt, a / jzz)
         desired = (f_r.x, f_p.x, f_y.x)
         desired_dot = (f_r.x_dot, f_p.x_dot, f_y.x_dot)
         desired_ddot = (dd_r, dd_p, dd_y)

@@ -18,7 +18,18 @@ unwrapped to the branch nearest the filter's x (so a target that crosses +-pi do
 filter run the long way round), and x is re-wrapped to [-pi, pi) after the step. The ODE is
 shift-invariant, so this is exact; x_dot and x_ddot are unaffected.
 
-Units: whatever x is in (rad for attitude); omega_n [rad/s]; dt [s].
+Acceleration-limited variant (:func:`filter_step_limited`): a step of the linear filter asks
+for x_ddot = omega_n^2 x step at once (25^2 x 0.05 rad = 31 rad/s^2 for a 0.05 rad step), which
+the 0.025 N m torque limit (0.6 rad/s^2 in roll) cannot follow: fed forward, the saturated
+acceleration phase is followed by a saturated deceleration phase and the vehicle first moves the
+wrong way. The limited filter shapes the command so |x_ddot| <= accel_max: velocity command
+v_cmd = sqrt_shape(r - x) (linear k e with k = omega_n / (2 zeta) near the target, the
+square-root braking curve sqrt(2 a (|e| - a / (2 k^2))) farther away, the shape of ArduPilot's
+``sqrt_controller`` input shaping) and x_ddot = clip(2 zeta omega_n (v_cmd - x_dot), +-accel_max).
+Inside the linear region and below the limit this is exactly the linear filter, and then the
+exact step is used; otherwise it is integrated in LIMITED_SUBSTEPS semi-implicit Euler substeps.
+
+Units: whatever x is in (rad for attitude); omega_n [rad/s]; dt [s]; accel_max [units/s^2].
 """
 
 from __future__ import annotations
@@ -29,6 +40,7 @@ from dataclasses import dataclass
 from flightcore.frames import wrap_angle
 
 _CRITICAL_BAND = 1e-6  # |zeta - 1| below this uses the critically damped closed form
+LIMITED_SUBSTEPS = 10  # substeps of filter_step_limited while shaping or limiting
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +98,48 @@ def filter_step(state: FilterState, target: float, omega_n: float, zeta: float,
     y, y_dot = _free_response(state.x - target, state.x_dot, omega_n, zeta, dt)
     x_ddot = -omega_n * omega_n * y - 2.0 * zeta * omega_n * y_dot
     return FilterState(target + y, y_dot), x_ddot
+
+
+def _shaped_velocity(e: float, k: float, accel_max: float) -> float:
+    """Velocity command towards an error e: k e near 0, square-root braking curve beyond a / k^2."""
+    linear = accel_max / (k * k)
+    if abs(e) <= linear:
+        return k * e
+    return math.copysign(math.sqrt(2.0 * accel_max * (abs(e) - 0.5 * linear)), e)
+
+
+def filter_step_limited(state: FilterState, target: float, omega_n: float, zeta: float, dt: float,
+                        accel_max: float) -> tuple[FilterState, float]:
+    """:func:`filter_step` with |x_ddot| <= accel_max (see the module docstring); same returns.
+
+    accel_max = inf gives exactly :func:`filter_step`.
+    """
+    if not accel_max > 0.0:
+        raise ValueError(f"command filter accel_max = {accel_max!r} must be > 0")
+    k = omega_n / (2.0 * zeta)
+    linear = accel_max / (k * k)
+    new, acc = filter_step(state, target, omega_n, zeta, dt)
+    acc0 = omega_n * omega_n * (target - state.x) - 2.0 * zeta * omega_n * state.x_dot
+    if (abs(acc0) <= accel_max and abs(acc) <= accel_max and abs(target - state.x) <= linear
+            and abs(target - new.x) <= linear):
+        return new, acc
+    h = dt / LIMITED_SUBSTEPS
+    x, v = state.x, state.x_dot
+    c = 2.0 * zeta * omega_n
+    a = 0.0
+    for _ in range(LIMITED_SUBSTEPS):
+        a = min(max(c * (_shaped_velocity(target - x, k, accel_max) - v), -accel_max), accel_max)
+        v += a * h
+        x += v * h
+    a = min(max(c * (_shaped_velocity(target - x, k, accel_max) - v), -accel_max), accel_max)
+    return FilterState(x, v), a
+
+
+def filter_step_angle_limited(state: FilterState, target: float, omega_n: float, zeta: float,
+                              dt: float, accel_max: float) -> tuple[FilterState, float]:
+    """Wrap-aware :func:`filter_step_limited` for an angle [rad] (yaw), x kept in [-pi, pi)."""
+    new, x_ddot = filter_step_limited(state, unwrap_near(target, state.x), omega_n, zeta, dt, accel_max)
+    return FilterState(wrap_angle(new.x), new.x_dot), x_ddot
 
 
 def unwrap_near(angle: float, reference: float) -> float:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.attitude_control import (AttitudeControllerState, AttitudeTarget, attitude_control,
+from autopilot.attitude_control import (COMMAND_ACCEL_FACTOR, AttitudeControllerState, AttitudeTarget, attitude_control,
                                         attitude_torque, initial_controller_state)
 from autopilot.command_filter import FilterState
 from flightcore.config import Scenario
@@ -113,11 +113,15 @@ def test_feed_forward_enters_with_positive_sign(sc: Scenario) -> None:
 
 
 @pytest.mark.parametrize("torque_max", [0.025, 0.1])
-def test_torque_is_saturated_at_the_limit(sc: Scenario, torque_max: float) -> None:
+@pytest.mark.parametrize("command_filter", [True, False])
+def test_torque_is_saturated_at_the_limit(sc: Scenario, torque_max: float, command_filter: bool) -> None:
     veh = dataclasses.replace(sc.vehicle, torque_max=torque_max)
+    inner = dataclasses.replace(sc.inner, command_filter=command_filter)
     st = _state()
-    ctrl = dataclasses.replace(initial_controller_state(sc.inner, st), k=(2.0, 2.0, 2.0))
-    out, _ = attitude_control(st, AttitudeTarget(0.6, -0.6, 1.5, HOVER), ctrl, sc.inner, veh, 0.01)
+    # The command has been held long enough for the filters to reach it: full error.
+    ctrl = AttitudeControllerState(FilterState(0.6, 0.0), FilterState(-0.6, 0.0), FilterState(1.5, 0.0),
+                                   k=(5.0, 5.0, 5.0))
+    out, _ = attitude_control(st, AttitudeTarget(0.6, -0.6, 1.5, HOVER), ctrl, inner, veh, 0.01)
     assert out.torque_B == pytest.approx((torque_max, -torque_max, torque_max), rel=1e-15)
     assert all(abs(r) > torque_max for r in out.torque_raw)
     assert out.saturated_torque
@@ -161,15 +165,21 @@ def test_command_filter_off_uses_raw_target_and_zero_derivatives(sc: Scenario) -
     assert abs(out.torque_B[0]) < 0.01
 
 
-def test_command_filter_on_feeds_forward_the_filter_acceleration(sc: Scenario) -> None:
+def test_command_filter_feed_forward_is_limited(sc: Scenario) -> None:
+    # A 0.05 rad step through the plain linear filter would feed forward J * 24 rad/s^2 ~ 1 N m;
+    # the filter's acceleration is limited to COMMAND_ACCEL_FACTOR * torque_max / J instead.
     st = _state()
-    out, _ = attitude_control(st, AttitudeTarget(0.05, 0.0, 0.0, HOVER),
-                              initial_controller_state(sc.inner, st), sc.inner, sc.vehicle, 0.01)
-    w, t = sc.inner.command_filter_omega, 0.01
-    assert out.desired[0] == pytest.approx(0.05 * (1 - (1 + w * t) * math.exp(-w * t)), rel=1e-12)
-    assert out.desired_ddot[0] == pytest.approx(0.05 * w * w * (1 - w * t) * math.exp(-w * t), rel=1e-12)
-    # J phi_dd_d = 0.0411 * 24.3 rad/s^2 ~ 1 N m: the step's feed-forward saturates the 0.025 N m limit.
-    assert out.saturated_torque and out.torque_B[0] == pytest.approx(0.025)
+    ctrl = initial_controller_state(sc.inner, st)
+    limits = [COMMAND_ACCEL_FACTOR * sc.vehicle.torque_max / j for j in sc.vehicle.inertia]
+    for n in range(100):
+        out, ctrl = attitude_control(st, AttitudeTarget(0.05, -0.05, 0.05, HOVER), ctrl, sc.inner,
+                                     sc.vehicle, 0.01)
+        for i in range(3):
+            assert abs(out.desired_ddot[i]) <= limits[i] * (1 + 1e-12)
+        if n == 0:
+            assert out.desired_ddot == pytest.approx((limits[0], -limits[1], limits[2]), rel=1e-12)
+            assert out.torque_raw[0] == pytest.approx(COMMAND_ACCEL_FACTOR * sc.vehicle.torque_max, rel=0.1)
+    assert ctrl.roll.x == pytest.approx(0.05, abs=0.005)  # the shaped command got there in 1 s
 
 
 def _decoupled_step(sc: Scenario, law: str, axis: int, step: float = 0.05, T: float = 6.0):

@@ -6,7 +6,8 @@ import math
 
 import pytest
 
-from autopilot.command_filter import FilterState, filter_step, filter_step_angle, unwrap_near
+from autopilot.command_filter import (FilterState, filter_step, filter_step_angle,
+                                      filter_step_angle_limited, filter_step_limited, unwrap_near)
 from flightcore.frames import wrap_angle
 
 
@@ -98,3 +99,48 @@ def test_angle_filter_takes_the_short_way_across_pi() -> None:
         assert s.x_dot >= 0.0
         assert -math.pi <= s.x < math.pi
     assert s.x == pytest.approx(-3.0, abs=1e-6)
+
+
+def test_limited_filter_without_a_limit_is_the_exact_filter() -> None:
+    s1 = s2 = FilterState(0.0, 0.0)
+    for _ in range(50):
+        s1, a1 = filter_step(s1, 1.0, 25.0, 1.0, 0.01)
+        s2, a2 = filter_step_limited(s2, 1.0, 25.0, 1.0, 0.01, math.inf)
+        assert (s1, a1) == (s2, a2)
+
+
+def test_limited_filter_is_exact_inside_its_linear_region() -> None:
+    # 1 mrad step with a generous limit: never leaves the linear region, exact response.
+    w, amax = 25.0, 10.0
+    s = FilterState(0.0, 0.0)
+    for i in range(1, 41):
+        s, acc = filter_step_limited(s, 1e-3, w, 1.0, 0.01, amax)
+        t = i * 0.01
+        assert s.x == pytest.approx(1e-3 * (1 - (1 + w * t) * math.exp(-w * t)), abs=1e-15)
+
+
+@pytest.mark.parametrize("step", [0.05, -0.3])
+def test_limited_filter_respects_the_acceleration_limit_and_arrives(step: float) -> None:
+    w, amax, dt = 25.0, 0.3, 0.01
+    s = FilterState(0.0, 0.0)
+    xs = []
+    for _ in range(400):
+        s, acc = filter_step_limited(s, step, w, 1.0, dt, amax)
+        assert abs(acc) <= amax * (1 + 1e-12)
+        xs.append(s.x)
+    # Physical bounds: from rest, 98 % of the way needs at least sqrt(2 0.98 |step| / amax) even
+    # at full acceleration; bang-bang rest-to-rest takes 2 sqrt(|step| / amax). Measured 0.71 s /
+    # 1.75 s for bang-bang times 0.82 s / 2.0 s (the shaped command overshoots 2 %).
+    t_min = 2.0 * math.sqrt(abs(step) / amax)
+    first = (next(i for i, x in enumerate(xs) if abs(x - step) < 0.02 * abs(step)) + 1) * dt
+    assert math.sqrt(2 * 0.98 * abs(step) / amax) < first < 1.3 * t_min
+    assert max(x / step for x in xs) < 1.03  # small overshoot
+    assert s.x == pytest.approx(step, abs=1e-6) and abs(s.x_dot) < 1e-5
+
+
+def test_limited_angle_filter_crosses_pi_the_short_way() -> None:
+    s = FilterState(3.1, 0.0)
+    for _ in range(300):
+        s, acc = filter_step_angle_limited(s, -3.1, 25.0, 1.0, 0.01, 0.2)
+        assert abs(s.x) > 3.0 and abs(acc) <= 0.2 + 1e-12  # never the long way through 0
+    assert s.x == pytest.approx(-3.1, abs=1e-4)
