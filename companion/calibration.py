@@ -1,0 +1,234 @@
+"""Camera calibration files: intrinsics, distortion and the camera mount rotation R_BC.
+
+Formats (chosen by the file suffix):
+
+* OpenCV FileStorage YAML (``.yml``/``.yaml``) or XML (``.xml``) as OpenCV's calibration
+  sample (``calibrate_camera``/``calibration.cpp``) writes it: ``camera_matrix`` (3x3
+  ``opencv-matrix``), ``distortion_coefficients`` (1xN or Nx1, N in {4, 5, 8, 12, 14}),
+  ``image_width``, ``image_height``.
+* JSON (``.json``) with the same keys; a matrix is either a nested list or an object
+  ``{"rows": r, "cols": c, "data": [...]}`` like the FileStorage one.
+
+Optional in every format: ``R_BC`` (3x3, camera axes -> body FRD axes, orthonormal, det +1) or
+``mount_rpy`` (roll, pitch, yaw of the camera in the body [rad], R_BC = Rz Ry Rx). Without
+either, the caller uses the scenario's ``camera.mount_rpy``.
+
+Every problem raises :class:`flightcore.errors.ConfigError` naming the file and the key.
+OpenCV is imported lazily, only to parse FileStorage files.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flightcore.errors import ConfigError
+from flightcore.frames import rotation_matrix
+
+_DIST_LENGTHS = (4, 5, 8, 12, 14)
+_ORTHO_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A camera's intrinsic calibration and (optionally) its mount.
+
+    camera_matrix : (3, 3) K in pixels, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]].
+    dist_coeffs : (N,) OpenCV distortion coefficients (k1, k2, p1, p2[, k3, ...]).
+    image_size : (width, height) [px] the calibration was made at, or None if absent.
+    R_BC : (3, 3) camera -> body FRD rotation, or None when the file has no mount.
+    source : the file it came from (for messages).
+    """
+
+    camera_matrix: np.ndarray
+    dist_coeffs: np.ndarray
+    image_size: tuple[int, int] | None
+    R_BC: np.ndarray | None
+    source: str = ""
+
+    @property
+    def fx(self) -> float:
+        return float(self.camera_matrix[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.camera_matrix[1, 1])
+
+    @property
+    def cx(self) -> float:
+        return float(self.camera_matrix[0, 2])
+
+    @property
+    def cy(self) -> float:
+        return float(self.camera_matrix[1, 2])
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.dist_coeffs != 0.0))
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """Read a calibration file (YAML/XML FileStorage or JSON, see the module doc).
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or unreadable, or a key is missing or malformed (named in the message).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"calibration file {str(p)!r} does not exist")
+    suffix = p.suffix.lower()
+    if suffix == ".json":
+        raw = _read_json(p)
+    elif suffix in (".yml", ".yaml", ".xml"):
+        raw = _read_filestorage(p)
+    else:
+        raise ConfigError(f"calibration file {str(p)!r}: unknown format {suffix!r} "
+                          "(expected .yml, .yaml, .xml or .json)")
+    return calibration_from_values(raw, str(p))
+
+
+def calibration_from_values(raw: dict[str, Any], src: str) -> Calibration:
+    """Validate parsed values (arrays, numbers or None per key) into a :class:`Calibration`."""
+    K = _matrix(raw.get("camera_matrix"), "camera_matrix", src, required=True)
+    if K.shape != (3, 3):
+        raise ConfigError(f"{src}: camera_matrix must be 3x3, got shape {K.shape}")
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1.0 and K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0):
+        raise ConfigError(f"{src}: camera_matrix {K.tolist()} is not a pinhole matrix "
+                          "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
+    D = _matrix(raw.get("distortion_coefficients"), "distortion_coefficients", src, required=False)
+    if D is None:
+        D = np.zeros(5)
+    else:
+        if D.ndim == 2 and 1 not in D.shape:
+            raise ConfigError(f"{src}: distortion_coefficients must be a 1xN or Nx1 vector, got shape {D.shape}")
+        D = D.reshape(-1)
+        if D.size not in _DIST_LENGTHS:
+            raise ConfigError(f"{src}: distortion_coefficients has {D.size} values, "
+                              f"expected one of {_DIST_LENGTHS}")
+    size = _image_size(raw.get("image_width"), raw.get("image_height"), src)
+    R = _mount(raw.get("R_BC"), raw.get("mount_rpy"), src)
+    return Calibration(camera_matrix=K, dist_coeffs=D, image_size=size, R_BC=R, source=src)
+
+
+# ------------------------------------------------------------------------------------------
+# Parsing
+
+
+def _read_json(p: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{p}: not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: the top level must be an object with camera_matrix etc.")
+    return data
+
+
+def _read_filestorage(p: Path) -> dict[str, Any]:
+    import cv2
+
+    try:
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:
+        # OpenCV's parser errors surface as cv2.error, or as SystemError wrapping it.
+        cause = exc.__cause__ or exc.__context__ or exc
+        text = str(cause).strip()
+        msg = text.splitlines()[-1] if text else repr(cause)
+        raise ConfigError(f"{p}: not a valid OpenCV FileStorage file: {msg}") from None
+    try:
+        if not fs.isOpened():
+            raise ConfigError(f"{p}: OpenCV could not open it as a FileStorage file")
+        out: dict[str, Any] = {}
+        for key in ("camera_matrix", "distortion_coefficients", "R_BC", "mount_rpy",
+                    "image_width", "image_height"):
+            node = fs.getNode(key)
+            if node.empty() or node.isNone():
+                out[key] = None
+            elif node.isMap() and not node.getNode("data").empty():
+                m = node.mat()
+                if m is None:
+                    raise ConfigError(f"{p}: {key} is not a readable opencv-matrix")
+                out[key] = np.asarray(m, dtype=float)
+            elif node.isSeq():
+                out[key] = [node.at(i).real() if node.at(i).isReal() or node.at(i).isInt() else
+                            node.at(i).string() for i in range(node.size())]
+            elif node.isReal() or node.isInt():
+                out[key] = node.real()
+            else:
+                out[key] = node.string()
+        return out
+    finally:
+        fs.release()
+
+
+def _matrix(value: Any, key: str, src: str, required: bool) -> np.ndarray | None:
+    if value is None:
+        if required:
+            raise ConfigError(f"{src}: missing key {key!r}")
+        return None
+    if isinstance(value, dict):
+        try:
+            rows, cols, data = int(value["rows"]), int(value["cols"]), value["data"]
+        except (KeyError, TypeError, ValueError):
+            raise ConfigError(f"{src}: {key} must have integer 'rows', 'cols' and a 'data' list") from None
+        arr = _float_array(data, key, src).reshape(-1)
+        if arr.size != rows * cols:
+            raise ConfigError(f"{src}: {key} has {arr.size} data values for {rows}x{cols}")
+        arr = arr.reshape(rows, cols)
+    else:
+        arr = _float_array(value, key, src)
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{src}: {key} contains non-finite values")
+    return arr
+
+
+def _float_array(value: Any, key: str, src: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{src}: {key} must be numbers, got {value!r}") from None
+    if arr.ndim == 0 or arr.ndim > 2:
+        raise ConfigError(f"{src}: {key} must be a matrix or a vector, got {value!r}")
+    return arr
+
+
+def _image_size(w: Any, h: Any, src: str) -> tuple[int, int] | None:
+    if w is None and h is None:
+        return None
+    vals = []
+    for key, v in (("image_width", w), ("image_height", h)):
+        if v is None:
+            raise ConfigError(f"{src}: {key} is missing while the other image dimension is given")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or not 0 < v <= 65535:
+            raise ConfigError(f"{src}: {key} must be a positive integer number of pixels, got {v!r}")
+        vals.append(int(v))
+    return vals[0], vals[1]
+
+
+def _mount(R: Any, rpy: Any, src: str) -> np.ndarray | None:
+    if R is not None and rpy is not None:
+        raise ConfigError(f"{src}: give either R_BC or mount_rpy, not both")
+    if rpy is not None:
+        arr = _float_array(rpy, "mount_rpy", src).reshape(-1)
+        if arr.size != 3 or not np.all(np.isfinite(arr)):
+            raise ConfigError(f"{src}: mount_rpy must be 3 finite angles [rad], got {rpy!r}")
+        if np.any(np.abs(arr) > math.pi):
+            raise ConfigError(f"{src}: mount_rpy {arr.tolist()} must lie in [-pi, pi] rad")
+        return rotation_matrix(*(float(a) for a in arr))
+    if R is None:
+        return None
+    m = _matrix(R, "R_BC", src, required=True)
+    if m.shape != (3, 3):
+        raise ConfigError(f"{src}: R_BC must be 3x3, got shape {m.shape}")
+    ortho = float(np.max(np.abs(m @ m.T - np.eye(3))))
+    if ortho > _ORTHO_TOL or np.linalg.det(m) <= 0:
+        raise ConfigError(f"{src}: R_BC is not a rotation matrix (|R R^T - I| = {ortho:.3g}, "
+                          f"det = {np.linalg.det(m):.6g})")
+    return m
