@@ -30,9 +30,19 @@ def tlog_builder(lb):
     return lb.TlogBuilder()
 
 
+@pytest.fixture(scope="session")
+def _scripted_records(lb):
+    b = lb.TlogBuilder()
+    lb.build_scripted(b)
+    return b
+
+
 @pytest.fixture
-def scripted_flight(lb, tmp_path):
-    return lb.scripted_flight(tmp_path)
+def scripted_flight(lb, _scripted_records, tmp_path):
+    """The scripted SITL flight written to a fresh folder (records packed once per session)."""
+    b = lb.TlogBuilder()
+    b.records = list(_scripted_records.records)
+    return lb.Flight(b.write(tmp_path / "flight.tlog"), lb.scripted_scenario(), b, lb.EXPECTED)
 
 
 @pytest.fixture

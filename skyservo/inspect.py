@@ -1,0 +1,287 @@
+"""Summarise a MAVLink log (tlog): vehicle, modes, arming, events, message rates, damage, metrics.
+
+``skyservo inspect LOG.tlog [--json] [--scenario F]``. Works on our plant's logs and on foreign
+tlogs (MAVProxy, QGroundControl): every part reads only the messages it needs, and metrics the
+log cannot support are listed as unavailable with a reason. A ``scenario.toml`` next to the log
+is used for the metric windows unless ``--scenario`` names another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from flightcore.config import Scenario, load_scenario
+from skyservo import modes
+from skyservo.metrics import compute_metrics, resolve_windows
+from skyservo.series import extract_series
+from skyservo.tlog import Tlog, read_tlog, stderr_progress
+
+
+def _enum_name(enum: str, value: int, prefix: str) -> str:
+    entry = mavlink.enums.get(enum, {}).get(value)
+    return entry.name.removeprefix(prefix) if entry else str(value)
+
+
+def _src(msg: Any) -> str:
+    return f"{msg.get_srcSystem()}/{msg.get_srcComponent()}"
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace").rstrip("\x00")
+    return str(value).rstrip("\x00")
+
+
+def summarize(tlog: Tlog, scenario: Scenario | None = None) -> dict:
+    """Everything ``inspect`` shows, as one JSON-serialisable dict (pure: no I/O)."""
+    records = tlog.records
+    t0 = records[0].wall_time_s if records else 0.0
+    t1 = records[-1].wall_time_s if records else 0.0
+    span = t1 - t0
+    by_type: Counter = Counter()
+    by_source: dict[str, Counter] = defaultdict(Counter)
+    vehicles: dict[str, dict] = {}
+    timeline: list[dict] = []
+    last_state: dict[str, tuple[str, bool]] = {}
+    statustext: list[dict] = []
+    chunks: dict[tuple[str, int], dict] = {}
+    commands: list[dict] = []
+    pending_cmd: dict[tuple[int, int], dict] = {}
+    seq_last: dict[str, int] = {}
+    seq_lost: Counter = Counter()
+    seq_dup: Counter = Counter()
+    sys_status: dict[str, dict] = {}
+
+    for rec in records:
+        msg = rec.msg
+        mtype = msg.get_type()
+        src = _src(msg)
+        rel = rec.wall_time_s - t0
+        by_type[mtype] += 1
+        by_source[src][mtype] += 1
+        seq = msg.get_seq()
+        if src in seq_last:
+            gap = (seq - seq_last[src] - 1) % 256
+            if seq == seq_last[src]:
+                seq_dup[src] += 1
+            elif gap < 128:          # a larger jump is a reordering or a restart, not a loss
+                seq_lost[src] += gap
+        seq_last[src] = seq
+        if mtype == "HEARTBEAT":
+            v = vehicles.setdefault(src, {"source": src, "type": modes.vehicle_type_name(msg.type),
+                                          "autopilot": modes.autopilot_name(msg.autopilot), "heartbeats": 0,
+                                          "is_autopilot": modes.is_autopilot_heartbeat(msg.autopilot, msg.type)})
+            v["heartbeats"] += 1
+            if v["is_autopilot"]:
+                state = (modes.mode_name(msg.autopilot, msg.type, msg.base_mode, msg.custom_mode),
+                         modes.is_armed(msg.base_mode))
+                prev = last_state.get(src)
+                if prev is None or prev != state:
+                    events = []
+                    if prev is None or prev[0] != state[0]:
+                        events.append("mode")
+                    if prev is None or prev[1] != state[1]:
+                        events.append("armed" if state[1] else "disarmed")
+                    timeline.append({"t_s": rel, "source": src, "mode": state[0], "armed": state[1],
+                                     "events": events})
+                    last_state[src] = state
+        elif mtype == "STATUSTEXT":
+            cid = getattr(msg, "id", 0) or 0
+            text = _text(msg.text)
+            entry = {"t_s": rel, "source": src,
+                     "severity": _enum_name("MAV_SEVERITY", msg.severity, "MAV_SEVERITY_"), "text": text}
+            if cid:
+                key = (src, cid)
+                if key in chunks:
+                    chunks[key]["text"] += text
+                    continue
+                chunks[key] = entry
+            statustext.append(entry)
+        elif mtype in ("COMMAND_LONG", "COMMAND_INT"):
+            entry = {"t_s": rel, "source": src, "command": _enum_name("MAV_CMD", msg.command, "MAV_CMD_"),
+                     "result": None}
+            commands.append(entry)
+            pending_cmd[(msg.command, msg.get_srcSystem())] = entry
+        elif mtype == "COMMAND_ACK":
+            result = _enum_name("MAV_RESULT", msg.result, "MAV_RESULT_")
+            entry = pending_cmd.pop((msg.command, getattr(msg, "target_system", 0)), None)
+            if entry is None:
+                entry = next((c for c in reversed(commands)
+                              if c["result"] is None and c["command"] == _enum_name("MAV_CMD", msg.command, "MAV_CMD_")),
+                             None)
+            if entry is None:
+                commands.append({"t_s": rel, "source": src, "command": _enum_name("MAV_CMD", msg.command, "MAV_CMD_"),
+                                 "result": result, "unmatched_ack": True})
+            else:
+                entry["result"] = result
+        elif mtype == "SYS_STATUS":
+            s = sys_status.setdefault(src, {"messages": 0, "drop_rate_comm_max_pct": 0.0, "errors_comm_max": 0,
+                                            "errors_count_last": [0, 0, 0, 0]})
+            s["messages"] += 1
+            s["drop_rate_comm_max_pct"] = max(s["drop_rate_comm_max_pct"], msg.drop_rate_comm / 100.0)
+            s["errors_comm_max"] = max(s["errors_comm_max"], msg.errors_comm)
+            s["errors_count_last"] = [msg.errors_count1, msg.errors_count2, msg.errors_count3, msg.errors_count4]
+
+    rate = (lambda n: n / span) if span > 0 else (lambda n: None)
+    series = extract_series(tlog)
+    windows = resolve_windows(series, scenario)
+    stats = tlog.stats
+    return {
+        "file": str(tlog.path),
+        "size_bytes": stats.size_bytes,
+        "records": stats.records,
+        "messages": len(records),
+        "wall_start_s": t0 if records else None,
+        "wall_duration_s": span if records else None,
+        "sim_duration_s": (float(series.truth.t[-1] - series.truth.t[0]) if series.truth is not None else None),
+        "vehicles": list(vehicles.values()),
+        "timeline": timeline,
+        "statustext": statustext,
+        "commands": commands,
+        "message_counts": {
+            "by_type": {k: {"count": n, "rate_hz": rate(n)} for k, n in sorted(by_type.items())},
+            "by_source": {s: {"count": sum(c.values()), "rate_hz": rate(sum(c.values())),
+                              "types": dict(sorted(c.items()))} for s, c in sorted(by_source.items())},
+        },
+        "link": {
+            "signed_frames": stats.signed_frames,
+            "mavlink1_frames": stats.v1_frames,
+            "unknown_message_ids": {str(k): v for k, v in sorted(stats.unknown_ids.items())},
+            "seq_lost": dict(seq_lost),
+            "seq_duplicates": dict(seq_dup),
+            "sys_status": sys_status,
+        },
+        "damage": {"ok": not stats.damage, "damaged_bytes": stats.damaged_bytes,
+                   "regions": [d.as_dict() for d in stats.damage]},
+        "metrics": compute_metrics(series, scenario),
+        "metrics_basis": windows.as_dict(),
+    }
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}" if math.isfinite(v) else str(v)
+    return str(v)
+
+
+def format_summary(s: dict) -> str:
+    """The human-readable text of a :func:`summarize` result."""
+    lines = [f"{s['file']}: {s['size_bytes']} bytes, {s['messages']} messages"]
+    lines.append(f"  wall-clock duration {_fmt(s['wall_duration_s'])} s"
+                 + (f", simulated {_fmt(s['sim_duration_s'])} s" if s["sim_duration_s"] is not None else ""))
+    lines.append("Vehicles and components (HEARTBEAT):")
+    for v in s["vehicles"] or [{"source": "-", "type": "none seen", "autopilot": "-", "heartbeats": 0}]:
+        lines.append(f"  {v['source']:>8}  {v['type']:<20} autopilot {v['autopilot']:<16} {v['heartbeats']} heartbeats")
+    lines.append("Mode and arming timeline:")
+    for e in s["timeline"] or [{"t_s": None, "source": "-", "mode": "no autopilot heartbeat", "armed": None,
+                                "events": []}]:
+        lines.append(f"  t+{_fmt(e['t_s']):>8} s  {e['source']:>6}  {e['mode']:<14} "
+                     f"{'ARMED' if e['armed'] else ('disarmed' if e['armed'] is False else '')}"
+                     f"  ({', '.join(e['events'])})")
+    lines.append("STATUSTEXT:")
+    for e in s["statustext"] or [{"t_s": None, "source": "-", "severity": "", "text": "none"}]:
+        lines.append(f"  t+{_fmt(e['t_s']):>8} s  {e['source']:>6}  {e['severity']:<9} {e['text']}")
+    if s["commands"]:
+        lines.append("Commands:")
+        for c in s["commands"]:
+            lines.append(f"  t+{_fmt(c['t_s']):>8} s  {c['source']:>6}  {c['command']:<28} -> {c['result'] or 'no ack'}")
+    lines.append("Messages by type (count, rate Hz):")
+    for k, v in s["message_counts"]["by_type"].items():
+        lines.append(f"  {k:<28} {v['count']:>8}  {_fmt(v['rate_hz']):>8}")
+    lines.append("Messages by source sysid/compid (count, rate Hz):")
+    for k, v in s["message_counts"]["by_source"].items():
+        lines.append(f"  {k:<10} {v['count']:>8}  {_fmt(v['rate_hz']):>8}")
+    link = s["link"]
+    lines.append(f"Link: {link['signed_frames']} signed frames, {link['mavlink1_frames']} MAVLink 1 frames, "
+                 f"unknown ids {link['unknown_message_ids'] or 'none'}")
+    lines.append(f"  sequence gaps per source: {link['seq_lost'] or 'none'}"
+                 + (f"; duplicates {link['seq_duplicates']}" if link["seq_duplicates"] else ""))
+    for src, st in link["sys_status"].items():
+        lines.append(f"  SYS_STATUS {src}: drop_rate_comm max {st['drop_rate_comm_max_pct']:.2f} %, errors_comm max "
+                     f"{st['errors_comm_max']}, errors_count1..4 {st['errors_count_last']}")
+    dmg = s["damage"]
+    if dmg["ok"]:
+        lines.append("Damage: none")
+    else:
+        lines.append(f"Damage: {len(dmg['regions'])} region(s), {dmg['damaged_bytes']} bytes skipped")
+        for d in dmg["regions"]:
+            where = (f"resynchronised at byte {d['resync_offset']}, {d['recovered_messages']} messages recovered after"
+                     if d["resync_offset"] is not None else "nothing after it")
+            lines.append(f"  {d['kind']} at byte {d['offset']}: {d['detail']}; {where}")
+    b = s["metrics_basis"]
+    lines.append(f"Metrics (windows from {b['source']}: wind {_fmt(b['wind_start_s'])}-{_fmt(b['wind_end_s'])} s, "
+                 f"z_d {_fmt(b['z_d_m'])} m):")
+    m = s["metrics"]
+    for k, v in m.items():
+        if k == "unavailable":
+            continue
+        if isinstance(v, dict):
+            v = ", ".join(f"{sk} {_fmt(sv)}" for sk, sv in v.items())
+        else:
+            v = _fmt(v)
+        lines.append(f"  {k:<26} {v}")
+    if m["unavailable"]:
+        lines.append("Unavailable metrics:")
+        for k, why in m["unavailable"].items():
+            lines.append(f"  {k:<26} {why}")
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", type=Path, help="MAVLink telemetry log (.tlog)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
+    parser.add_argument("--scenario", default=None,
+                        help="scenario (name or TOML) for the metric windows; default: scenario.toml next to the log")
+
+
+def scenario_for_log(log: Path, explicit: str | None) -> Scenario | None:
+    """--scenario if given, else a scenario.toml in the log's folder, else None."""
+    if explicit:
+        return load_scenario(explicit)
+    beside = log.parent / "scenario.toml"
+    return load_scenario(beside) if beside.is_file() else None
+
+
+def progress_enabled(stream: Any) -> bool:
+    """Progress on a terminal only, and never under CI=true."""
+    return bool(getattr(stream, "isatty", lambda: False)()) and os.environ.get("CI", "").lower() != "true"
+
+
+def main(args: argparse.Namespace) -> int:
+    if not args.log.is_file():
+        print(f"skyservo inspect: {args.log}: no such file", file=sys.stderr)
+        return 2
+    scenario = scenario_for_log(args.log, args.scenario)
+    tlog = read_tlog(args.log, progress=stderr_progress(f"reading {args.log.name}", sys.stderr,
+                                                        progress_enabled(sys.stderr)))
+    summary = summarize(tlog, scenario)
+    text = json.dumps(json_safe(summary), indent=2, allow_nan=False) if args.json else format_summary(summary)
+    try:
+        print(text)
+    except BrokenPipeError:      # `skyservo inspect ... | head`
+        sys.stderr.close()
+    return 0
+
+
+def json_safe(o: Any) -> Any:
+    """Non-finite floats -> None (JSON has no NaN), recursively."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_safe(v) for v in o]
+    return o

@@ -1,0 +1,500 @@
+"""The paper's figures from one or more tlogs: PNGs and an index.html with the metrics table.
+
+``skyservo report LOG.tlog [LOG2.tlog ...] [--out DIR] [--scenario F]``
+
+Figures (paper numbering): Fig. 3 drag forces; Fig. 4a 3-D path of vehicle and target, 4b POI
+tracks in the virtual image plane, 4c positions vs time with the target's, 4d visual-servoing
+errors, 4e adaptive gains; Fig. 5a torques, 5b roll and pitch (desired and actual), 5c thrust,
+5d yaw of target and vehicle and the yaw error. Several logs overlay with a legend; the wind
+window is shaded on simulation-time plots.
+
+Each ``fig_*`` function is pure data in, figure out: it takes a list of :class:`RunData`
+(extracted series) and returns ``(Figure | None, skipped)`` where ``skipped`` lists what the
+logs did not allow. Every line carries a gid ``"<run label>:<series>"`` so its data can be
+checked against the log. Sources: simulation truth (sim time) when present; otherwise the
+vehicle's ATTITUDE, LOCAL_POSITION_NED and ATTITUDE_TARGET (time since boot).
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from skyservo.metrics import METRIC_KEYS, NESTED, Windows, compute_metrics, resolve_windows
+from skyservo.series import LogSeries, Table, extract_series
+from skyservo.tlog import read_tlog, stderr_progress
+
+_TIME_LABEL = {"sim": "t [s] (simulation time)", "boot": "t [s] (time since boot)"}
+_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
+           "tab:gray", "tab:olive", "tab:cyan")
+
+
+@dataclass(frozen=True)
+class RunData:
+    """One log's extracted series, its label, and the wind window (None: do not shade)."""
+
+    label: str
+    series: LogSeries
+    windows: Windows | None = None
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _color(i: int) -> str:
+    return _COLORS[i % len(_COLORS)]
+
+
+def _new(rows: int, title: str, cols: int = 1, height: float = 2.2) -> tuple[Figure, list]:
+    fig = Figure(figsize=(8.0, 1.2 + height * rows), layout="constrained")
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel().tolist()
+    fig.suptitle(title)
+    return fig, axes
+
+
+def _plot(ax, x: np.ndarray, y: np.ndarray, gid: str, label: str, **kw) -> None:
+    (line,) = ax.plot(x, y, label=label, **kw)
+    line.set_gid(gid)
+
+
+def _shade(axes: Sequence, runs: Sequence[RunData], shaded_runs: Sequence[RunData]) -> None:
+    """Shade each distinct wind window of the runs plotted in simulation time."""
+    spans = sorted({(r.windows.wind_start, r.windows.wind_end) for r in shaded_runs
+                    if r.windows is not None and r.windows.wind_start is not None})
+    for ax in axes:
+        for k, (lo, hi) in enumerate(spans):
+            patch = ax.axvspan(lo, hi, color="0.85", alpha=0.5, zorder=0,
+                               label="wind window" if k == 0 and ax is axes[0] else None)
+            patch.set_gid(f"wind:{lo}:{hi}")
+
+
+def _finish(fig: Figure, axes: Sequence, xlabel: str | None) -> Figure:
+    for ax in axes:
+        if ax.get_lines():
+            ax.legend(fontsize="small", loc="best")
+        ax.grid(True, alpha=0.3)
+    if xlabel:
+        axes[-1].set_xlabel(xlabel)
+    return fig
+
+
+def _time_label(bases: set[str]) -> str:
+    return " / ".join(_TIME_LABEL[b] for b in sorted(bases)) if bases else "t [s]"
+
+
+def _truth_time_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str, str]],
+                     what: str) -> tuple[Figure | None, list[str]]:
+    """One subplot per truth column (name, y label)."""
+    have = [r for r in runs if r.series.truth is not None and all(r.series.truth.has(c) for c, _ in cols)]
+    skipped = [f"{r.label}: {what} (needs simulation truth)" for r in runs if r not in have]
+    if not have:
+        return None, skipped
+    fig, axes = _new(len(cols), title)
+    for ax, (col, ylabel) in zip(axes, cols):
+        for i, r in enumerate(runs):
+            if r in have:
+                tr = r.series.truth
+                _plot(ax, tr.t, tr[col], f"{r.label}:{col}", f"{r.label}", color=_color(i))
+        ax.set_ylabel(ylabel)
+    _shade(axes, runs, have)
+    return _finish(fig, axes, _TIME_LABEL["sim"]), skipped
+
+
+def fig_drag(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 3: drag force along north, east, down [N] vs simulation time."""
+    return _truth_time_plot(runs, "Fig. 3: drag forces (NED)",
+                            (("drag_n", "drag x (north) [N]"), ("drag_e", "drag y (east) [N]"),
+                             ("drag_d", "drag z (down) [N]")), "drag forces")
+
+
+def fig_torques(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 5a: applied torques about body x, y, z [N m]."""
+    return _truth_time_plot(runs, "Fig. 5a: applied torques (body FRD)",
+                            (("torque_x", "τ_x (roll) [N m]"), ("torque_y", "τ_y (pitch) [N m]"),
+                             ("torque_z", "τ_z (yaw) [N m]")), "torques")
+
+
+def _vehicle_position(r: RunData) -> tuple[Table, tuple[str, str, str]] | None:
+    s = r.series
+    if s.truth is not None and s.truth.has("pos_n"):
+        return s.truth, ("pos_n", "pos_e", "pos_d")
+    if s.local_position is not None:
+        return s.local_position, ("x", "y", "z")
+    return None
+
+
+def fig_path3d(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 4a: 3-D path of the vehicle and of the target (north, east, altitude = −down) [m]."""
+    skipped: list[str] = []
+    fig = Figure(figsize=(7.0, 6.0), layout="constrained")
+    ax = fig.add_subplot(projection="3d")
+    fig.suptitle("Fig. 4a: 3-D path of vehicle and target")
+    drawn = False
+    for i, r in enumerate(runs):
+        vp = _vehicle_position(r)
+        if vp is None:
+            skipped.append(f"{r.label}: vehicle path (no truth, no LOCAL_POSITION_NED)")
+        else:
+            tab, (n, e, d) = vp
+            (line,) = ax.plot(tab[n], tab[e], -tab[d], color=_color(i), label=f"{r.label}: vehicle")
+            line.set_gid(f"{r.label}:vehicle")
+            drawn = True
+        tr = r.series.truth
+        if tr is not None and tr.has("target_pos_n"):
+            (line,) = ax.plot(tr["target_pos_n"], tr["target_pos_e"], -tr["target_pos_d"], color=_color(i),
+                              linestyle="--", label=f"{r.label}: target")
+            line.set_gid(f"{r.label}:target")
+            drawn = True
+        else:
+            skipped.append(f"{r.label}: target path (needs simulation truth)")
+    if not drawn:
+        return None, skipped
+    ax.set_xlabel("north x [m]")
+    ax.set_ylabel("east y [m]")
+    ax.set_zlabel("altitude −z [m]")
+    ax.legend(fontsize="small")
+    return fig, skipped
+
+
+def fig_poi(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 4b: the four POI tracks (u_i, n_i) in the virtual image plane [m]; start o, end x."""
+    have = [r for r in runs if r.series.ibvs is not None and r.series.ibvs.has("u1")]
+    skipped = [f"{r.label}: POI tracks (needs the companion's IBVS DEBUG_FLOAT_ARRAY)" for r in runs if r not in have]
+    if not have:
+        return None, skipped
+    fig = Figure(figsize=(7.0, 6.0), layout="constrained")
+    ax = fig.add_subplot()
+    fig.suptitle("Fig. 4b: POI tracks in the virtual image plane")
+    for i, r in enumerate(runs):
+        if r not in have:
+            continue
+        ib = r.series.ibvs
+        for p in range(1, 5):
+            u, n = ib[f"u{p}"], ib[f"n{p}"]
+            ok = np.isfinite(u) & np.isfinite(n)
+            u, n = u[ok], n[ok]
+            if not u.size:
+                continue
+            _plot(ax, u, n, f"{r.label}:poi{p}", f"{r.label}: POI {p}" if p == 1 else None,
+                  color=_color(i), alpha=0.4 + 0.15 * p)
+            _plot(ax, u[:1], n[:1], f"{r.label}:poi{p}:start", "start" if (p == 1 and i == 0) else None,
+                  color=_color(i), marker="o", linestyle="none")
+            _plot(ax, u[-1:], n[-1:], f"{r.label}:poi{p}:end", "end" if (p == 1 and i == 0) else None,
+                  color=_color(i), marker="x", linestyle="none", markersize=9)
+    ax.set_xlabel("u [m] (virtual image, along heading)")
+    ax.set_ylabel("n [m] (virtual image, to the right)")
+    ax.set_aspect("equal", adjustable="datalim")
+    return _finish(fig, [ax], None), skipped
+
+
+def fig_positions(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 4c: vehicle and target north, east, down [m] vs time."""
+    skipped: list[str] = []
+    fig, axes = _new(3, "Fig. 4c: positions (NED) of vehicle and target")
+    bases: set[str] = set()
+    shaded: list[RunData] = []
+    for i, r in enumerate(runs):
+        vp = _vehicle_position(r)
+        if vp is None:
+            skipped.append(f"{r.label}: vehicle position (no truth, no LOCAL_POSITION_NED)")
+            continue
+        tab, names = vp
+        bases.add(tab.time_base)
+        if tab.time_base == "sim":
+            shaded.append(r)
+        tr = r.series.truth
+        has_target = tr is not None and tr.has("target_pos_n")
+        if not has_target:
+            skipped.append(f"{r.label}: target position (needs simulation truth)")
+        for ax, name, tname in zip(axes, names, ("target_pos_n", "target_pos_e", "target_pos_d")):
+            _plot(ax, tab.t, tab[name], f"{r.label}:vehicle_{tname[-1]}", f"{r.label}: vehicle", color=_color(i))
+            if has_target:
+                _plot(ax, tr.t, tr[tname], f"{r.label}:target_{tname[-1]}", f"{r.label}: target",
+                      color=_color(i), linestyle="--")
+    if not bases:
+        return None, skipped
+    for ax, lab in zip(axes, ("x (north) [m]", "y (east) [m]", "z (down) [m]")):
+        ax.set_ylabel(lab)
+    _shade(axes, runs, shaded)
+    return _finish(fig, axes, _time_label(bases)), skipped
+
+
+def _ibvs_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str, str]],
+               what: str) -> tuple[Figure | None, list[str]]:
+    have = [r for r in runs if r.series.ibvs is not None and any(r.series.ibvs.has(c) for c, _ in cols)]
+    skipped = [f"{r.label}: {what} (needs the companion's IBVS DEBUG_FLOAT_ARRAY)" for r in runs if r not in have]
+    if not have:
+        return None, skipped
+    fig, axes = _new(len(cols), title)
+    for ax, (col, ylabel) in zip(axes, cols):
+        for i, r in enumerate(runs):
+            if r in have:
+                ib = r.series.ibvs
+                _plot(ax, ib.t, ib[col], f"{r.label}:{col}", r.label, color=_color(i))
+        ax.set_ylabel(ylabel)
+    _shade(axes, runs, have)
+    return _finish(fig, axes, "t [s] (frame time = simulation time)"), skipped
+
+
+def fig_errors(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 4d: visual-servoing errors e = ζd − ζ (e_x, e_y, e_z dimensionless, e_ψ rad)."""
+    return _ibvs_plot(runs, "Fig. 4d: visual-servoing errors e = ζd − ζ",
+                      (("e_x", "e_x [-]"), ("e_y", "e_y [-]"), ("e_z", "e_z [-]"), ("e_psi", "e_ψ [rad]")),
+                      "servo errors")
+
+
+def fig_gains(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 4e: adaptive gains k per channel (dimensionless)."""
+    return _ibvs_plot(runs, "Fig. 4e: adaptive gains",
+                      (("k_x", "k_x [-]"), ("k_y", "k_y [-]"), ("k_z", "k_z [-]"), ("k_psi", "k_ψ [-]")),
+                      "adaptive gains")
+
+
+def fig_roll_pitch(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 5b: roll and pitch, desired (dashed) and actual [rad]."""
+    skipped: list[str] = []
+    fig, axes = _new(2, "Fig. 5b: roll and pitch, desired and actual")
+    bases: set[str] = set()
+    shaded: list[RunData] = []
+    for i, r in enumerate(runs):
+        s = r.series
+        if s.truth is not None and s.truth.has("roll"):
+            act, des, names = s.truth, s.truth, ("roll", "pitch", "roll_d", "pitch_d")
+            if not s.truth.has("roll_d"):
+                des = None
+            shaded.append(r)
+        elif s.attitude is not None:
+            act, des, names = s.attitude, s.attitude_target, ("roll", "pitch", "roll_d", "pitch_d")
+        else:
+            skipped.append(f"{r.label}: roll/pitch (no truth, no ATTITUDE)")
+            continue
+        if des is None:
+            skipped.append(f"{r.label}: desired roll/pitch (no truth roll_d/pitch_d, no ATTITUDE_TARGET)")
+        bases.add(act.time_base)
+        for ax, a, d in zip(axes, names[:2], names[2:]):
+            _plot(ax, act.t, act[a], f"{r.label}:{a}", f"{r.label}: actual", color=_color(i))
+            if des is not None:
+                _plot(ax, des.t, des[d], f"{r.label}:{d}", f"{r.label}: desired", color=_color(i), linestyle="--")
+    if not bases:
+        return None, skipped
+    axes[0].set_ylabel("roll φ [rad]")
+    axes[1].set_ylabel("pitch θ [rad]")
+    _shade(axes, runs, shaded)
+    return _finish(fig, axes, _time_label(bases)), skipped
+
+
+def fig_thrust(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 5c: applied thrust [N] (truth); foreign logs: ATTITUDE_TARGET thrust (0..1) on a right axis."""
+    skipped: list[str] = []
+    fig, axes = _new(1, "Fig. 5c: thrust", height=3.0)
+    ax = axes[0]
+    ax_norm = None
+    bases: set[str] = set()
+    shaded: list[RunData] = []
+    for i, r in enumerate(runs):
+        s = r.series
+        if s.truth is not None and s.truth.has("thrust"):
+            _plot(ax, s.truth.t, s.truth["thrust"], f"{r.label}:thrust", f"{r.label}: applied [N]", color=_color(i))
+            bases.add("sim")
+            shaded.append(r)
+        elif s.attitude_target is not None and s.attitude_target.has("thrust"):
+            if ax_norm is None:
+                ax_norm = ax.twinx()
+                ax_norm.set_ylabel("thrust setpoint, normalised [-]")
+            at = s.attitude_target
+            _plot(ax_norm, at.t, at["thrust"], f"{r.label}:thrust_norm", f"{r.label}: setpoint [-]",
+                  color=_color(i), linestyle=":")
+            bases.add("boot")
+            skipped.append(f"{r.label}: applied thrust in N (no truth; drew the normalised setpoint)")
+        else:
+            skipped.append(f"{r.label}: thrust (no truth, no ATTITUDE_TARGET)")
+    if not bases:
+        return None, skipped
+    ax.set_ylabel("thrust T [N]")
+    _shade(axes, runs, shaded)
+    if ax_norm is not None:
+        ax_norm.legend(fontsize="small", loc="lower right")
+    return _finish(fig, axes, _time_label(bases)), skipped
+
+
+def fig_yaw(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
+    """Fig. 5d: yaw of target and vehicle [rad], and the yaw error wrap(ψ_target − ψ) [rad]."""
+    skipped: list[str] = []
+    fig, axes = _new(2, "Fig. 5d: yaw of target and vehicle, yaw error")
+    bases: set[str] = set()
+    shaded: list[RunData] = []
+    for i, r in enumerate(runs):
+        s = r.series
+        if s.truth is not None and s.truth.has("yaw") and s.truth.has("target_yaw"):
+            tr = s.truth
+            _plot(axes[0], tr.t, tr["yaw"], f"{r.label}:yaw", f"{r.label}: vehicle", color=_color(i))
+            _plot(axes[0], tr.t, tr["target_yaw"], f"{r.label}:target_yaw", f"{r.label}: target",
+                  color=_color(i), linestyle="--")
+            _plot(axes[1], tr.t, _wrap(tr["target_yaw"] - tr["yaw"]), f"{r.label}:yaw_err", r.label,
+                  color=_color(i))
+            bases.add("sim")
+            shaded.append(r)
+        elif s.attitude is not None:
+            _plot(axes[0], s.attitude.t, s.attitude["yaw"], f"{r.label}:yaw", f"{r.label}: vehicle",
+                  color=_color(i))
+            bases.add("boot")
+            skipped.append(f"{r.label}: target yaw and yaw error (need simulation truth)")
+        else:
+            skipped.append(f"{r.label}: yaw (no truth, no ATTITUDE)")
+    if not bases:
+        return None, skipped
+    axes[0].set_ylabel("yaw ψ [rad]")
+    axes[1].set_ylabel("yaw error ψ_t − ψ [rad]")
+    _shade(axes, runs, shaded)
+    return _finish(fig, axes, _time_label(bases)), skipped
+
+
+# (file stem, caption, function)
+FIGURES: tuple[tuple[str, str, Callable[[Sequence[RunData]], tuple[Figure | None, list[str]]]], ...] = (
+    ("fig3_drag", "Fig. 3: drag forces x, y, z", fig_drag),
+    ("fig4a_path3d", "Fig. 4a: 3-D path of vehicle and target", fig_path3d),
+    ("fig4b_poi", "Fig. 4b: POI tracks in the virtual image plane", fig_poi),
+    ("fig4c_positions", "Fig. 4c: positions vs time with the target's", fig_positions),
+    ("fig4d_errors", "Fig. 4d: visual-servoing errors", fig_errors),
+    ("fig4e_gains", "Fig. 4e: adaptive gains", fig_gains),
+    ("fig5a_torques", "Fig. 5a: torques", fig_torques),
+    ("fig5b_roll_pitch", "Fig. 5b: roll and pitch, desired and actual", fig_roll_pitch),
+    ("fig5c_thrust", "Fig. 5c: thrust", fig_thrust),
+    ("fig5d_yaw", "Fig. 5d: yaw of target and vehicle, yaw error", fig_yaw),
+)
+
+
+@dataclass(frozen=True)
+class ReportResult:
+    out_dir: Path
+    figures: dict[str, Path]          # stem -> PNG written
+    skipped: dict[str, list[str]]     # stem -> what could not be drawn
+    metrics: dict[str, dict]          # run label -> metrics
+
+
+def _flat_metrics(m: dict) -> list[tuple[str, object]]:
+    rows = []
+    for k in METRIC_KEYS:
+        if k in NESTED:
+            rows.extend((f"{k}.{sub}", m[k][sub]) for sub in NESTED[k])
+        else:
+            rows.append((k, m[k]))
+    return rows
+
+
+def _cell(v: object) -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return html.escape(str(v))
+
+
+def render_index(labels: Sequence[str], metrics: dict[str, dict], figures: dict[str, Path],
+                 skipped: dict[str, list[str]], sources: dict[str, str]) -> str:
+    """index.html text: metrics table (runs as columns), unavailable reasons, figures, skipped."""
+    head = "".join(f"<th>{html.escape(lb)}</th>" for lb in labels)
+    rows = []
+    for i, (key, _) in enumerate(_flat_metrics(metrics[labels[0]])):
+        cells = "".join(f"<td>{_cell(_flat_metrics(metrics[lb])[i][1])}</td>" for lb in labels)
+        rows.append(f"<tr><th>{html.escape(key)}</th>{cells}</tr>")
+    out = ["<!doctype html><html><head><meta charset='utf-8'><title>skyservo report</title>",
+           "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
+           "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}img{max-width:100%}</style></head><body>",
+           "<h1>skyservo report</h1>", "<h2>Logs</h2><ul>"]
+    out += [f"<li>{html.escape(lb)}: {html.escape(sources[lb])}</li>" for lb in labels]
+    out += ["</ul><h2>Metrics</h2>", f"<table><tr><th>metric</th>{head}</tr>", *rows, "</table>"]
+    reasons = [(lb, k, why) for lb in labels for k, why in metrics[lb]["unavailable"].items()]
+    if reasons:
+        out.append("<h3>Unavailable metrics</h3><ul>")
+        out += [f"<li>{html.escape(lb)}: <code>{html.escape(k)}</code>: {html.escape(why)}</li>"
+                for lb, k, why in reasons]
+        out.append("</ul>")
+    out.append("<h2>Figures</h2>")
+    for stem, caption, _ in FIGURES:
+        out.append(f"<h3>{html.escape(caption)}</h3>")
+        if stem in figures:
+            out.append(f"<img src='{html.escape(figures[stem].name)}' alt='{html.escape(caption)}'>")
+        else:
+            out.append("<p>not drawn: nothing in the logs supports it</p>")
+        if skipped.get(stem):
+            out.append("<p>skipped:</p><ul>" + "".join(f"<li>{html.escape(x)}</li>" for x in skipped[stem]) + "</ul>")
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+def make_report(runs: Sequence[RunData], metrics: dict[str, dict], out_dir: Path,
+                sources: dict[str, str] | None = None, dpi: int = 100) -> ReportResult:
+    """Draw every figure of :data:`FIGURES`, write PNGs and index.html into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figures: dict[str, Path] = {}
+    skipped: dict[str, list[str]] = {}
+    for stem, _, fn in FIGURES:
+        fig, skip = fn(runs)
+        skipped[stem] = skip
+        if fig is not None:
+            path = out_dir / f"{stem}.png"
+            fig.savefig(path, dpi=dpi)
+            figures[stem] = path
+    labels = [r.label for r in runs]
+    text = render_index(labels, metrics, figures, skipped, sources or {lb: lb for lb in labels})
+    (out_dir / "index.html").write_text(text, encoding="utf-8")
+    return ReportResult(out_dir, figures, skipped, metrics)
+
+
+def run_labels(paths: Sequence[Path]) -> list[str]:
+    """Short unique labels: the run folder's name for flight.tlog, else the file stem."""
+    raw = [p.parent.name if p.stem == "flight" and p.parent.name else p.stem for p in paths]
+    out = []
+    for i, lb in enumerate(raw):
+        out.append(lb if raw.count(lb) == 1 else f"{lb}#{i + 1}")
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("logs", nargs="+", type=Path, help="one or more tlogs (overlaid)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default: report/ next to the first log)")
+    parser.add_argument("--scenario", default=None,
+                        help="scenario for the metric windows of every log; default: scenario.toml beside each log")
+
+
+def main(args: argparse.Namespace) -> int:
+    from skyservo.inspect import progress_enabled, scenario_for_log
+
+    missing = [str(p) for p in args.logs if not p.is_file()]
+    if missing:
+        print(f"skyservo report: no such file: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    out_dir = args.out or args.logs[0].parent / "report"
+    labels = run_labels(args.logs)
+    runs, metrics, sources = [], {}, {}
+    for label, path in zip(labels, args.logs):
+        scenario = scenario_for_log(path, args.scenario)
+        tlog = read_tlog(path, progress=stderr_progress(f"reading {path.name}", sys.stderr,
+                                                        progress_enabled(sys.stderr)))
+        series = extract_series(tlog)
+        windows = resolve_windows(series, scenario)
+        runs.append(RunData(label, series, windows))
+        metrics[label] = compute_metrics(series, scenario)
+        note = f"{path} ({len(tlog)} messages; windows from {windows.source}"
+        if tlog.stats.damage:
+            note += f"; {len(tlog.stats.damage)} damaged region(s), first at byte {tlog.stats.damage[0].offset}"
+        sources[label] = note + ")"
+    result = make_report(runs, metrics, out_dir, sources)
+    print(f"report: {len(result.figures)} figures and index.html in {out_dir}")
+    for stem, items in result.skipped.items():
+        for item in items:
+            print(f"  {stem}: skipped {item}")
+    return 0

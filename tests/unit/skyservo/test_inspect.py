@@ -1,0 +1,142 @@
+"""`skyservo inspect`: summary content on known logs, JSON shape, scenario pick-up, damage, modes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+
+import pytest
+
+from flightcore.config import dump_scenario
+from skyservo import inspect as insp
+from skyservo import modes
+from skyservo.metrics import METRIC_KEYS, compute_metrics
+from skyservo.tlog import read_tlog
+
+
+def _args(path, json_out=False, scenario=None):
+    p = argparse.ArgumentParser()
+    insp.add_arguments(p)
+    argv = [str(path)] + (["--json"] if json_out else []) + (["--scenario", scenario] if scenario else [])
+    return p.parse_args(argv)
+
+
+def test_mode_names_px4_and_ardupilot():
+    px4, ardu, quad = 12, 3, 2
+    assert modes.mode_name(px4, quad, 157, 6 << 16) == "OFFBOARD"
+    assert modes.mode_name(px4, quad, 157, (4 << 16) | (3 << 24)) == "LOITER"      # QGC "Hold"
+    assert modes.mode_name(px4, quad, 157, (4 << 16) | (1 << 24)) == "READY"
+    assert modes.mode_name(px4, quad, 157, 3 << 16) == "POSCTL"
+    assert modes.mode_name(ardu, quad, 209, 20) == "GUIDED_NOGPS"
+    assert modes.mode_name(ardu, quad, 209, 4) == "GUIDED"
+    assert modes.mode_name(ardu, quad, 209, 99) == "Mode(99)"
+    assert modes.is_offboard(px4, quad, 0, 6 << 16) and not modes.is_offboard(px4, quad, 0, 3 << 16)
+    assert modes.is_offboard(ardu, quad, 1, 20) and not modes.is_offboard(ardu, quad, 1, 9)
+    assert modes.is_armed(209) and not modes.is_armed(81)
+
+
+def test_summary_of_the_scripted_flight(scripted_flight):
+    tl = read_tlog(scripted_flight.path)
+    s = insp.summarize(tl, scripted_flight.scenario)
+    assert s["wall_duration_s"] == pytest.approx(15.0) and s["sim_duration_s"] == pytest.approx(30.0)
+    vehicles = {v["source"]: v for v in s["vehicles"]}
+    assert (vehicles["1/1"]["type"], vehicles["1/1"]["autopilot"], vehicles["1/1"]["heartbeats"]) == \
+        ("QUADROTOR", "PX4", 31)
+    assert vehicles["1/191"]["type"] == "ONBOARD_CONTROLLER" and not vehicles["1/191"]["is_autopilot"]
+    timeline = [(round(e["t_s"], 6), e["mode"], e["armed"]) for e in s["timeline"]]
+    assert timeline == [(0.0, "POSCTL", False), (0.5, "POSCTL", True), (1.0, "OFFBOARD", True),
+                        (14.0, "LOITER", True)]          # wall time = sim time / 2
+    [st] = s["statustext"]
+    assert (st["severity"], st["text"], st["t_s"]) == ("WARNING", "Offboard lost: switching to Hold", 14.0)
+    [cmd] = s["commands"]
+    assert (cmd["command"], cmd["result"], cmd["source"]) == ("DO_SET_MODE", "ACCEPTED", "1/191")
+    written = Counter(name for _, _, name in scripted_flight.builder.records)
+    assert {k: v["count"] for k, v in s["message_counts"]["by_type"].items()} == dict(written)
+    assert s["message_counts"]["by_type"]["ATTITUDE"]["rate_hz"] == pytest.approx(1501 / 15.0)
+    by_src = s["message_counts"]["by_source"]
+    assert by_src["1/25"]["count"] == 1501 and by_src["1/25"]["types"] == {"DEBUG_FLOAT_ARRAY": 1501}
+    assert by_src["1/191"]["types"]["DEBUG_FLOAT_ARRAY"] == 1451
+    link = s["link"]
+    assert link["sys_status"]["1/1"] == {"messages": 31, "drop_rate_comm_max_pct": 0.75, "errors_comm_max": 3,
+                                         "errors_count_last": [15, 0, 0, 0]}
+    assert link["seq_lost"] == {"1/1": 0, "1/25": 0, "1/191": 0} and link["signed_frames"] == 0
+    assert s["damage"] == {"ok": True, "damaged_bytes": 0, "regions": []}
+    assert s["metrics"] == compute_metrics(tl, scripted_flight.scenario)
+
+
+def test_sequence_gaps_count_lost_messages(lb, tlog_builder, tmp_path):
+    lb.build_scripted(tlog_builder, n=100)
+    recs = tlog_builder.records
+    att = [i for i, r in enumerate(recs) if r[2] == "ATTITUDE"]
+    drop = set(att[10:13])                               # three vehicle messages never arrived
+    tlog_builder.records = [r for i, r in enumerate(recs) if i not in drop]
+    s = insp.summarize(read_tlog(tlog_builder.write(tmp_path / "loss.tlog")))
+    assert s["link"]["seq_lost"]["1/1"] == 3 and s["link"]["seq_lost"]["1/25"] == 0
+
+
+def test_json_uses_scenario_beside_the_log(scripted_flight, capsys):
+    (scripted_flight.path.parent / "scenario.toml").write_text(dump_scenario(scripted_flight.scenario))
+    assert insp.main(_args(scripted_flight.path, json_out=True)) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert list(out["metrics"]) == [*METRIC_KEYS, "unavailable"]
+    assert out["metrics_basis"]["source"] == "scenario"
+    assert out["metrics"]["xy_converge_time_s"] == pytest.approx(4.0)
+    assert out["metrics"]["xy_err_rms_m"]["wind"] == pytest.approx(0.1 ** 0.5, rel=2e-6)
+
+
+def test_explicit_scenario_overrides_the_one_beside(scripted_flight, capsys):
+    (scripted_flight.path.parent / "scenario.toml").write_text(dump_scenario(scripted_flight.scenario))
+    assert insp.main(_args(scripted_flight.path, json_out=True, scenario="paper")) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (out["metrics_basis"]["wind_start_s"], out["metrics_basis"]["wind_end_s"]) == (20.0, 60.0)
+
+
+def test_text_summary_of_a_foreign_log(foreign_flight, capsys):
+    assert insp.main(_args(foreign_flight.path)) == 0
+    text = capsys.readouterr().out
+    for needle in ("ARDUPILOTMEGA", "STABILIZE", "GUIDED_NOGPS", "LAND", "ARMED", "Mode GUIDED_NOGPS",
+                   "255/190", "6 MAVLink 1 frames", "703710", "drop_rate_comm max 1.20 %", "errors_comm max 7",
+                   "Unavailable metrics:", "no simulation truth", "offboard_time_s            10"):
+        assert needle in text, needle
+
+
+def test_damaged_log_report_in_json(scripted_flight, tmp_path, capsys):
+    data = bytearray(scripted_flight.path.read_bytes())
+    offs = scripted_flight.builder.offsets()
+    data[offs[2000] + 15] ^= 0x08
+    p = tmp_path / "damaged.tlog"
+    p.write_bytes(bytes(data[: offs[8000] + 30]))
+    assert insp.main(_args(p, json_out=True)) == 0
+    dmg = json.loads(capsys.readouterr().out)["damage"]
+    assert not dmg["ok"]
+    first, last = dmg["regions"]
+    assert (first["kind"], first["offset"], first["resync_offset"]) == ("corrupt", offs[2000], offs[2001])
+    assert first["recovered_messages"] == 8000 - 2001
+    assert (last["kind"], last["offset"], last["skipped_bytes"]) == ("truncated", offs[8000], 30)
+
+
+def test_damaged_text_names_offset(scripted_flight, tmp_path, capsys):
+    data = scripted_flight.path.read_bytes()
+    offs = scripted_flight.builder.offsets()
+    p = tmp_path / "cut.tlog"
+    p.write_bytes(data[: offs[10] + 11])
+    assert insp.main(_args(p)) == 0
+    assert f"truncated at byte {offs[10]}" in capsys.readouterr().out
+
+
+def test_missing_file_is_a_clean_error(tmp_path, capsys):
+    assert insp.main(_args(tmp_path / "none.tlog")) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_progress_off_under_ci(monkeypatch):
+    class Tty:
+        def isatty(self):
+            return True
+
+    monkeypatch.setenv("CI", "true")
+    assert not insp.progress_enabled(Tty())
+    monkeypatch.delenv("CI")
+    assert insp.progress_enabled(Tty())
+    assert not insp.progress_enabled(object())

@@ -1,0 +1,244 @@
+"""`skyservo report`: every figure plots the log's own values (read back from the Figure's lines)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+
+import numpy as np
+import pytest
+
+from skyservo import report
+from skyservo.metrics import compute_metrics, resolve_windows
+from skyservo.series import extract_series
+from skyservo.tlog import read_tlog
+
+F32 = dict(rtol=2e-6, atol=2e-7)
+
+
+@pytest.fixture
+def sitl(lb, scripted_flight):
+    series = extract_series(read_tlog(scripted_flight.path))
+    run = report.RunData("sitl", series, resolve_windows(series, scripted_flight.scenario))
+    ks = np.arange(lb.N + 1)
+    rows = [lb.truth_values(k) for k in ks]
+    truth = {name: np.array([r[name] for r in rows]) for name in rows[0]}
+    kb = np.arange(50, lb.N + 1)
+    rows = [lb.ibvs_values(k) for k in kb]
+    ibvs = {name: np.array([r[name] for r in rows]) for name in rows[0]}
+    return run, ks / 50.0, truth, kb / 50.0, ibvs
+
+
+@pytest.fixture
+def foreign(foreign_flight):
+    series = extract_series(read_tlog(foreign_flight.path))
+    return report.RunData("real", series, resolve_windows(series, None))
+
+
+def _line(fig, gid):
+    found = [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_gid() == gid]
+    assert len(found) == 1, f"{gid}: {[ln.get_gid() for ax in fig.axes for ln in ax.get_lines()]}"
+    return found[0]
+
+
+def _xy(fig, gid):
+    x, y = _line(fig, gid).get_data()
+    return np.asarray(x, float), np.asarray(y, float)
+
+
+def _assert_units(fig):
+    for ax in fig.axes:
+        for label in (ax.get_xlabel(), ax.get_ylabel()):
+            if label:
+                assert re.search(r"\[.+\]", label), label
+        assert ax.get_ylabel(), "every axis carries a quantity and unit"
+
+
+def _wind_spans(fig):
+    return sorted({p.get_gid() for ax in fig.axes for p in ax.patches if (p.get_gid() or "").startswith("wind:")})
+
+
+def test_fig3_drag_plots_truth_drag(sitl):
+    run, t, truth, _, _ = sitl
+    fig, skipped = report.fig_drag([run])
+    assert skipped == []
+    for col in ("drag_n", "drag_e", "drag_d"):
+        x, y = _xy(fig, f"sitl:{col}")
+        np.testing.assert_allclose(x, t, atol=1e-9)
+        np.testing.assert_allclose(y, truth[col], **F32)
+    assert _wind_spans(fig) == ["wind:12.0:20.0"]
+    _assert_units(fig)
+
+
+def test_fig4a_path_is_vehicle_and_target_in_3d(sitl):
+    run, _, truth, _, _ = sitl
+    fig, _ = report.fig_path3d([run])
+    xs, ys, zs = _line(fig, "sitl:vehicle").get_data_3d()
+    np.testing.assert_allclose(xs, truth["pos_n"], **F32)
+    np.testing.assert_allclose(ys, truth["pos_e"], **F32)
+    np.testing.assert_allclose(zs, -truth["pos_d"], **F32)           # altitude up
+    xs, ys, zs = _line(fig, "sitl:target").get_data_3d()
+    np.testing.assert_allclose(xs, truth["target_pos_n"], **F32)
+    ax = fig.axes[0]
+    assert "[m]" in ax.get_xlabel() and "[m]" in ax.get_ylabel() and "[m]" in ax.get_zlabel()
+
+
+def test_fig4b_poi_tracks_with_start_and_end(sitl):
+    run, _, _, _, ibvs = sitl
+    fig, skipped = report.fig_poi([run])
+    assert skipped == []
+    for p in range(1, 5):
+        u, n = _xy(fig, f"sitl:poi{p}")
+        np.testing.assert_allclose(u, ibvs[f"u{p}"], **F32)
+        np.testing.assert_allclose(n, ibvs[f"n{p}"], **F32)
+        su, sn = _xy(fig, f"sitl:poi{p}:start")
+        eu, en = _xy(fig, f"sitl:poi{p}:end")
+        assert (su[0], sn[0]) == pytest.approx((ibvs[f"u{p}"][0], ibvs[f"n{p}"][0]), rel=2e-6)
+        assert (eu[0], en[0]) == pytest.approx((ibvs[f"u{p}"][-1], ibvs[f"n{p}"][-1]), rel=2e-6)
+        assert _line(fig, f"sitl:poi{p}:start").get_marker() == "o"
+    _assert_units(fig)
+
+
+def test_fig4c_positions_with_target(sitl):
+    run, t, truth, _, _ = sitl
+    fig, _ = report.fig_positions([run])
+    for axis in "ned":
+        x, y = _xy(fig, f"sitl:vehicle_{axis}")
+        np.testing.assert_allclose(x, t, atol=1e-9)
+        np.testing.assert_allclose(y, truth[f"pos_{axis}"], **F32)
+        _, yt = _xy(fig, f"sitl:target_{axis}")
+        np.testing.assert_allclose(yt, truth[f"target_pos_{axis}"], **F32)
+    _assert_units(fig)
+
+
+def test_fig4d_errors_and_4e_gains_from_the_companion(sitl):
+    run, _, _, tb, ibvs = sitl
+    fig, _ = report.fig_errors([run])
+    for col in ("e_x", "e_y", "e_z", "e_psi"):
+        x, y = _xy(fig, f"sitl:{col}")
+        np.testing.assert_allclose(x, tb, atol=1e-9)
+        np.testing.assert_allclose(y, ibvs[col], **F32)
+    _assert_units(fig)
+    fig, _ = report.fig_gains([run])
+    for col in ("k_x", "k_y", "k_z", "k_psi"):
+        _, y = _xy(fig, f"sitl:{col}")
+        np.testing.assert_allclose(y, ibvs[col], **F32)
+    assert _wind_spans(fig) == ["wind:12.0:20.0"]
+
+
+def test_fig5a_torques(sitl):
+    run, _, truth, _, _ = sitl
+    fig, _ = report.fig_torques([run])
+    for col in ("torque_x", "torque_y", "torque_z"):
+        _, y = _xy(fig, f"sitl:{col}")
+        np.testing.assert_allclose(y, truth[col], **F32)
+    _assert_units(fig)
+
+
+def test_fig5b_roll_pitch_desired_and_actual(sitl):
+    run, _, truth, _, _ = sitl
+    fig, _ = report.fig_roll_pitch([run])
+    for col in ("roll", "pitch", "roll_d", "pitch_d"):
+        _, y = _xy(fig, f"sitl:{col}")
+        np.testing.assert_allclose(y, truth[col], **F32)
+    assert _line(fig, "sitl:roll_d").get_linestyle() == "--"
+    _assert_units(fig)
+
+
+def test_fig5c_thrust_and_5d_yaw(sitl):
+    run, _, truth, _, _ = sitl
+    fig, _ = report.fig_thrust([run])
+    _, y = _xy(fig, "sitl:thrust")
+    np.testing.assert_allclose(y, truth["thrust"], **F32)
+    assert y.max() == pytest.approx(29.5)                 # not the companion's 100 N claim
+    _assert_units(fig)
+    fig, _ = report.fig_yaw([run])
+    _, yaw = _xy(fig, "sitl:yaw")
+    _, tyaw = _xy(fig, "sitl:target_yaw")
+    _, err = _xy(fig, "sitl:yaw_err")
+    np.testing.assert_allclose(yaw, truth["yaw"], **F32)
+    np.testing.assert_allclose(tyaw, truth["target_yaw"], **F32)
+    assert err[750] == pytest.approx(-0.3, abs=1e-6)
+    assert err[-1] == pytest.approx(2 * float(np.float32(3.1)) - 2 * math.pi, rel=1e-6)   # across ±pi
+    assert np.all(np.abs(err) <= math.pi)
+    _assert_units(fig)
+
+
+def test_several_logs_overlay_with_a_legend(sitl, foreign):
+    run = sitl[0]
+    other = report.RunData("sitl2", run.series, run.windows)
+    fig, _ = report.fig_drag([run, other])
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert "sitl" in legend and "sitl2" in legend
+    assert _line(fig, "sitl:drag_n").get_color() != _line(fig, "sitl2:drag_n").get_color()
+    fig, skipped = report.fig_positions([run, foreign])
+    assert {"sitl:vehicle_n", "real:vehicle_n"} <= {ln.get_gid() for ln in fig.axes[0].get_lines()}
+    assert any(s.startswith("real: target position") for s in skipped)
+
+
+def test_foreign_log_draws_what_it_has(foreign):
+    # what can be drawn, from ATTITUDE / LOCAL_POSITION_NED / ATTITUDE_TARGET
+    i = np.arange(201)
+    fig, _ = report.fig_path3d([foreign])
+    xs, ys, zs = _line(fig, "real:vehicle").get_data_3d()
+    np.testing.assert_allclose(xs, 0.1 * i, **F32)
+    np.testing.assert_allclose(zs, 3.0 + 0.01 * i, **F32)
+    fig, skipped = report.fig_roll_pitch([foreign])
+    x, roll = _xy(fig, "real:roll")
+    np.testing.assert_allclose(x, 100.0 + 0.1 * i, atol=1e-9)               # time since boot
+    np.testing.assert_allclose(roll, 0.05 * np.sin(0.3 * i), **F32)
+    _, roll_d = _xy(fig, "real:roll_d")
+    np.testing.assert_allclose(roll_d, 1.1 * 0.05 * np.sin(0.3 * i), rtol=1e-5, atol=1e-6)   # from the q
+    assert skipped == []
+    assert "boot" in fig.axes[-1].get_xlabel() and _wind_spans(fig) == []  # no sim-time wind shading
+    fig, skipped = report.fig_thrust([foreign])
+    _, thr = _xy(fig, "real:thrust_norm")
+    np.testing.assert_allclose(thr, 0.5 + 0.001 * i, **F32)
+    assert any("normalised" in s for s in skipped)
+    # what cannot
+    for fn in (report.fig_drag, report.fig_poi, report.fig_errors, report.fig_gains, report.fig_torques):
+        fig, skipped = fn([foreign])
+        assert fig is None and len(skipped) == 1 and skipped[0].startswith("real: ")
+    fig, skipped = report.fig_yaw([foreign])
+    assert {ln.get_gid() for ax in fig.axes for ln in ax.get_lines()} == {"real:yaw"}
+    assert any("target yaw" in s for s in skipped)
+
+
+def _run_main(paths, out):
+    p = argparse.ArgumentParser()
+    report.add_arguments(p)
+    return report.main(p.parse_args([*map(str, paths), "--out", str(out)]))
+
+
+def test_main_writes_every_figure_and_index(scripted_flight, foreign_flight, tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert _run_main([scripted_flight.path, foreign_flight.path], out) == 0
+    stems = [stem for stem, _, _ in report.FIGURES]
+    assert len(stems) == 10
+    html = (out / "index.html").read_text()
+    for stem in stems:
+        png = out / f"{stem}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+        assert f"src='{stem}.png'" in html
+    m = compute_metrics(scripted_flight.path)   # windows inferred: no scenario.toml beside it
+    assert f"<td>{m['xy_converge_time_s']:.4g}</td>" in html and "<td>29.5</td>" in html
+    assert "no simulation truth" in html and "foreign" in html
+    printed = capsys.readouterr().out
+    assert "10 figures" in printed and "fig3_drag: skipped foreign: drag forces" in printed
+
+
+def test_main_on_a_foreign_log_alone_skips_and_says_so(foreign_flight, tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert _run_main([foreign_flight.path], out) == 0
+    html = (out / "index.html").read_text()
+    assert not (out / "fig3_drag.png").exists() and (out / "fig5b_roll_pitch.png").exists()
+    assert "not drawn" in html and "POI tracks (needs the companion" in html
+
+
+def test_run_labels_are_unique():
+    from pathlib import Path
+
+    labels = report.run_labels([Path("runs/a/flight.tlog"), Path("runs/b/flight.tlog"), Path("x/mp.tlog"),
+                                Path("y/mp.tlog")])
+    assert labels == ["a", "b", "mp#3", "mp#4"]
