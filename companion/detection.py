@@ -29,6 +29,12 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9
 REFINE_WIN_PX = 3
 REFINE_WIN_CELLS = 1.0
 
+#: Pixels per bit cell when a candidate is unwarped to read its bits (OpenCV default 4). With 8,
+#: 4x4 markers of 13-20 px are identified far more often at the same cost (fast renderer,
+#: tilted and yawed views: 320x240 at 4 m with 0.20 m markers 79 % -> 96 % of frames with all
+#: four markers; 640x480 at 5 m with 0.15 m markers 86 % -> 100 %).
+PIXELS_PER_CELL = 8
+
 
 @dataclass(frozen=True)
 class MarkerDetection:
@@ -91,6 +97,7 @@ class ArucoDetector:
         self.dictionary = dictionary
         self.marker_ids = ids
         params = cv2.aruco.DetectorParameters()
+        params.perspectiveRemovePixelPerCell = PIXELS_PER_CELL
         if refine:
             params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
             # The default window (0.3 of a bit cell, at most 5 px) is about 1 px on a 20 px

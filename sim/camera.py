@@ -289,7 +289,8 @@ class PyBulletRenderer:
     """TinyRenderer image of the board as a textured, visual-only body in an existing client.
 
     The PyBullet world is NED (as in sim/physics.py). The board body is created here and moved to
-    the target pose at every render; it has no collision shape and no mass.
+    the target pose at every render; it has no collision shape and no mass. Use one renderer per
+    client (a second board in the same scene would overlap the first); :meth:`close` removes it.
     """
 
     TEXTURE_PPM = 1000.0

@@ -143,3 +143,19 @@ def test_undistort_recovers_ideal_pixels() -> None:
 def test_undistort_rejects_bad_shapes(pts, K, dist, match) -> None:
     with pytest.raises(ValueError, match=match):
         undistort_points(pts, K, dist)
+
+
+def test_small_markers_are_found() -> None:
+    """DESIGN §6: a marker >= 16 px wide is found 98-100 % of the time. 0.15 m markers at 5 m
+    (15.9 px at 640x480), tilted and yawed views of the moving target, seeded poses."""
+    rng = np.random.default_rng(2)
+    renderer = FastRenderer(CAM, TP)
+    det = ArucoDetector(TP.dictionary, TP.marker_ids)
+    n, all_four = 60, 0
+    for k in range(n):
+        tgt = target_state(0.37 * k, TP)
+        pos = (tgt.pos[0] + rng.uniform(-0.2, 0.2), tgt.pos[1] + rng.uniform(-0.2, 0.2), -5.0)
+        quat = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), rng.uniform(-3.0, 3.0))
+        all_four += det.detect(renderer.render(pos, quat, tgt)).count == 4
+    # Measured 60/60 (OpenCV's default 4 px per cell for the bit read-out: 49/60).
+    assert all_four >= 59
