@@ -1,0 +1,245 @@
+"""Component benchmark: renderers, ArUco detection and a physics step; medians into docs/performance.md.
+
+Run from the repository root:
+
+    .venv/bin/python benchmarks/bench_components.py [--repeat N] [--out docs/performance.md] [--no-write]
+
+Times (wall clock, time.perf_counter) each of
+
+* FastRenderer.render and PyBulletRenderer.render (TinyRenderer, board only, uniform background)
+  at 320x240 (0.20 m markers, as DESIGN §6 requires there) and 640x480 (0.15 m markers), for the
+  vehicle tracking the moving target at z_d = 2.5 m with a few degrees of tilt;
+* ArucoDetector.detect on those frames (sub-pixel refinement on, OpenCV's default thread count);
+* one sim.physics.RigidBodySim.step (SUBSTEPS Bullet steps with the wrench re-applied), if that
+  module is present;
+
+measures the detection rate (all four markers found) against height for both image sizes and
+marker sizes, then rewrites the "## Components" section of the output file (other sections are kept). It is a
+script, not a test: numbers depend on the machine; compare them as ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import platform
+import re
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from companion.detection import ArucoDetector  # noqa: E402
+from flightcore.config import Scenario  # noqa: E402
+from flightcore.frames import quat_from_euler  # noqa: E402
+from sim.camera import FastRenderer, PyBulletRenderer  # noqa: E402
+from sim.target import target_state  # noqa: E402
+
+SECTION = "## Components"
+
+
+def _poses(scn: Scenario, n: int):
+    """n (vehicle_pos, quat, target) tuples: hovering near z_d above the moving target."""
+    rng = np.random.default_rng(1)
+    out = []
+    for k in range(n):
+        tgt = target_state(0.1 * k, scn.target)
+        pos = (tgt.pos[0] + rng.uniform(-0.2, 0.2), tgt.pos[1] + rng.uniform(-0.2, 0.2),
+               -scn.outer.z_d + rng.uniform(-0.2, 0.2))
+        quat = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), tgt.yaw + rng.uniform(-0.3, 0.3))
+        out.append((pos, quat, tgt))
+    return out
+
+
+def _time_calls(fn, args_list, warmup: int = 5) -> list[float]:
+    """Seconds per call of fn(*args) for each args tuple (after a few warm-up calls)."""
+    for args in args_list[:warmup]:
+        fn(*args)
+    times = []
+    for args in args_list:
+        t0 = time.perf_counter()
+        fn(*args)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def _stats(times: list[float]) -> tuple[float, float]:
+    """(median, 90th percentile) in milliseconds."""
+    ms = sorted(1e3 * t for t in times)
+    return statistics.median(ms), ms[min(len(ms) - 1, int(0.9 * len(ms)))]
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def bench_camera(repeat: int) -> list[tuple[str, str, float, float, str]]:
+    """Rows (component, resolution, median ms, p90 ms, note)."""
+    import pybullet as pb
+
+    rows = []
+    base = Scenario()
+    for (w, h), marker in (((320, 240), 0.20), ((640, 480), 0.15)):
+        scn = dataclasses.replace(
+            base, camera=dataclasses.replace(base.camera, resolution=(w, h)),
+            target=dataclasses.replace(base.target, marker_size=marker))
+        poses = _poses(scn, repeat)
+        res = f"{w}x{h}"
+        fast = FastRenderer(scn.camera, scn.target)
+        rows.append(("fast renderer", res, *_stats(_time_calls(fast.render, poses)),
+                     f"{marker:.2f} m markers, z ~ {scn.outer.z_d} m"))
+        noisy = FastRenderer(dataclasses.replace(scn.camera, noise_std=2.0, blur_px=0.7), scn.target)
+        rows.append(("fast renderer + blur 0.7 px + noise", res,
+                     *_stats(_time_calls(noisy.render, poses)), ""))
+        cid = pb.connect(pb.DIRECT)
+        try:
+            tiny = PyBulletRenderer(cid, scn.camera, scn.target)
+            rows.append(("pybullet renderer (TinyRenderer)", res,
+                         *_stats(_time_calls(tiny.render, poses[: max(20, repeat // 4)])),
+                         "board only, uniform background"))
+            tiny.close()
+        finally:
+            pb.disconnect(cid)
+        det = ArucoDetector(scn.target.dictionary, scn.target.marker_ids)
+        frames = [(fast.render(*pose),) for pose in poses]
+        found = [det.detect(f[0]).count for f in frames]
+        rows.append(("ArUco detection (subpix)", res, *_stats(_time_calls(det.detect, frames)),
+                     f"{cv2.getNumThreads()} cv2 threads; 4 markers in {sum(c == 4 for c in found)}"
+                     f"/{len(found)} frames"))
+    return rows
+
+
+def bench_physics(repeat: int) -> list[tuple[str, str, float, float, str]]:
+    try:
+        from sim.physics import SUBSTEPS, RigidBodySim
+    except ImportError:
+        return []
+    scn = Scenario()
+    dt = 1.0 / scn.rates.physics_hz
+    sim = RigidBodySim(scn.vehicle, scn.initial, dt)
+    try:
+        hover = scn.vehicle.mass * scn.vehicle.gravity
+        batch = 100
+        per_step = []
+        for _ in range(max(5, repeat // 10)):
+            t0 = time.perf_counter()
+            for _ in range(batch):
+                sim.step(hover, (0.001, -0.001, 0.0005), (0.1, -0.1, 0.0))
+            per_step.append((time.perf_counter() - t0) / batch)
+    finally:
+        sim.close()
+    med, p90 = _stats(per_step)
+    return [("physics step (RigidBodySim.step)", f"dt = 1/{scn.rates.physics_hz} s", med, p90,
+             f"{SUBSTEPS} Bullet substeps with the wrench re-applied: "
+             f"{1e3 * med / SUBSTEPS:.1f} µs per substep")]
+
+
+def bench_detection_rate(frames: int = 100) -> list[tuple[str, float, list[tuple[float, float, float]]]]:
+    """Share of frames with all 4 markers found vs height, fast renderer, tilted/yawed views.
+
+    -> [(label, marker_size, [(z, marker width px, rate), ...]), ...]
+    """
+    base = Scenario()
+    out = []
+    for (w, h) in ((320, 240), (640, 480)):
+        for marker in (0.15, 0.20):
+            cam = dataclasses.replace(base.camera, resolution=(w, h))
+            tp = dataclasses.replace(base.target, marker_size=marker)
+            renderer = FastRenderer(cam, tp)
+            det = ArucoDetector(tp.dictionary, tp.marker_ids)
+            cells = []
+            for z in (2.5, 3.0, 4.0, 5.0):
+                rng = np.random.default_rng(2)
+                hits = 0
+                for k in range(frames):
+                    tgt = target_state(0.37 * k, tp)
+                    pos = (tgt.pos[0] + rng.uniform(-0.2, 0.2), tgt.pos[1] + rng.uniform(-0.2, 0.2), -z)
+                    quat = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), rng.uniform(-3.0, 3.0))
+                    hits += det.detect(renderer.render(pos, quat, tgt)).count == 4
+                width_px = marker * cam.focal_length * w / cam.sensor_size[0] / z
+                cells.append((z, width_px, hits / frames))
+            out.append((f"{w}x{h}", marker, cells))
+    return out
+
+
+def render_section(rows, repeat: int, load: float, rates=()) -> str:
+    lines = [SECTION, "",
+             f"Measured by `benchmarks/bench_components.py` ({repeat} calls per row, after 5 warm-up "
+             "calls; wall clock, one process).",
+             "",
+             f"Machine: `nproc` = {len(os.sched_getaffinity(0))}, CPU {_cpu_model()}; "
+             f"Python {platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__}; "
+             f"1-min load average {load:.2f} at the start (other work on the machine "
+             "inflates the medians and the p90 most).",
+             "",
+             "| component | resolution / step | median [ms] | p90 [ms] | notes |",
+             "|---|---|---:|---:|---|"]
+    for name, res, med, p90, note in rows:
+        lines.append(f"| {name} | {res} | {med:.3f} | {p90:.3f} | {note} |")
+    if rates:
+        heights = [z for z, _, _ in rates[0][2]]
+        lines += ["",
+                  "Detection rate: share of frames with all four markers found (fast renderer, the "
+                  "moving target seen with up to 3 deg of tilt and any yaw, 100 seeded frames per "
+                  "cell; marker width in pixels in brackets).",
+                  "",
+                  "| image | marker | " + " | ".join(f"z = {z:g} m" for z in heights) + " |",
+                  "|---|---|" + "---:|" * len(heights)]
+        for label, marker, cells in rates:
+            lines.append(f"| {label} | {marker:.2f} m | "
+                         + " | ".join(f"{100 * r:.0f} % ({px:.0f} px)" for _, px, r in cells) + " |")
+    lines += ["",
+              "Reading the numbers: the fast renderer is one `cv2.warpPerspective` of a texture level "
+              "picked so that a texel is about a pixel, so its cost follows the image size; "
+              "TinyRenderer's cost follows the pixels the board covers (DESIGN §6). Per camera frame "
+              "the plant renders once and the companion detects once, so render + detect is the "
+              "vision share of the lockstep latency.",
+              ""]
+    return "\n".join(lines)
+
+
+def write_section(path: Path, section: str) -> None:
+    text = path.read_text() if path.exists() else "# Performance\n\n"
+    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
+    if pattern.search(text):
+        text = pattern.sub(lambda _: section, text, count=1)
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    path.write_text(text.rstrip("\n") + "\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=200, help="timed calls per row (default 200)")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.md")
+    ap.add_argument("--no-write", action="store_true", help="print only")
+    args = ap.parse_args(argv)
+    if args.repeat < 10:
+        ap.error(f"--repeat {args.repeat}: need at least 10")
+    load = os.getloadavg()[0]
+    rows = bench_camera(args.repeat) + bench_physics(args.repeat)
+    section = render_section(rows, args.repeat, load, bench_detection_rate())
+    print(section)
+    if not args.no_write:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        write_section(args.out, section)
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
