@@ -17,12 +17,14 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightcore import wire
 from flightcore.config import Scenario, load_scenario
 from skyservo import modes
 from skyservo.metrics import compute_metrics, resolve_windows
-from skyservo.series import extract_series
+from skyservo.series import LogSeries, extract_series
 from skyservo.tlog import Tlog, read_tlog, stderr_progress
 
 
@@ -83,7 +85,8 @@ def summarize(tlog: Tlog, scenario: Scenario | None = None) -> dict:
             v["heartbeats"] += 1
             if v["is_autopilot"]:
                 state = (modes.mode_name(msg.autopilot, msg.type, msg.base_mode, msg.custom_mode),
-                         modes.is_armed(msg.base_mode))
+                         modes.is_armed(msg.base_mode),
+                         _enum_name("MAV_STATE", msg.system_status, "MAV_STATE_"))
                 prev = last_state.get(src)
                 if prev is None or prev != state:
                     events = []
@@ -91,8 +94,10 @@ def summarize(tlog: Tlog, scenario: Scenario | None = None) -> dict:
                         events.append("mode")
                     if prev is None or prev[1] != state[1]:
                         events.append("armed" if state[1] else "disarmed")
+                    if prev is None or prev[2] != state[2]:
+                        events.append(f"status {state[2]}")
                     timeline.append({"t_s": rel, "source": src, "mode": state[0], "armed": state[1],
-                                     "events": events})
+                                     "system_status": state[2], "events": events})
                     last_state[src] = state
         elif mtype == "STATUSTEXT":
             cid = getattr(msg, "id", 0) or 0
@@ -144,6 +149,8 @@ def summarize(tlog: Tlog, scenario: Scenario | None = None) -> dict:
         "wall_duration_s": span if records else None,
         "sim_duration_s": (float(series.truth.t[-1] - series.truth.t[0]) if series.truth is not None else None),
         "vehicles": list(vehicles.values()),
+        "sim_events": _sim_events(series),
+        "companion_states": _companion_states(series),
         "timeline": timeline,
         "statustext": statustext,
         "commands": commands,
@@ -165,6 +172,53 @@ def summarize(tlog: Tlog, scenario: Scenario | None = None) -> dict:
         "metrics": compute_metrics(series, scenario),
         "metrics_basis": windows.as_dict(),
     }
+
+
+def _transitions(t: np.ndarray, flag: np.ndarray) -> list[tuple[float, bool]]:
+    """(time, new value) at each change of a boolean series, starting with the first sample."""
+    out = []
+    prev = None
+    for ti, f in zip(t, flag):
+        if f != prev:
+            out.append((float(ti), bool(f)))
+            prev = f
+    return out
+
+
+def _sim_events(series: LogSeries) -> list[dict]:
+    """From the plant's truth, in simulation time: offboard entry/exit, markers leaving view, crash."""
+    truth = series.truth
+    if truth is None:
+        return []
+    events = []
+    if truth.has("offboard"):
+        for ti, on in _transitions(truth.t, np.nan_to_num(truth["offboard"]) > 0.5):
+            events.append({"t_sim_s": ti, "event": "offboard" if on else "not offboard"})
+    if truth.has("all_in_view"):
+        for ti, on in _transitions(truth.t, np.nan_to_num(truth["all_in_view"]) > 0.5):
+            events.append({"t_sim_s": ti, "event": "all markers in view" if on else "marker(s) out of view"})
+    if truth.has("crashed"):
+        hit = np.flatnonzero(np.nan_to_num(truth["crashed"]) > 0.5)
+        if hit.size:
+            events.append({"t_sim_s": float(truth.t[hit[0]]), "event": "crashed"})
+    return sorted(events, key=lambda e: e["t_sim_s"])
+
+
+def _companion_states(series: LogSeries) -> list[dict]:
+    """The companion's own state machine (its IBVS array), in frame time: what it says it did."""
+    ib = series.ibvs
+    if ib is None or not ib.has("state"):
+        return []
+    out = []
+    prev = None
+    for ti, code in zip(ib.t, ib["state"]):
+        if not np.isfinite(code) or code == prev:
+            continue
+        idx = int(code)
+        name = wire.COMPANION_STATES[idx] if 0 <= idx < len(wire.COMPANION_STATES) else f"state({idx})"
+        out.append({"t_sim_s": float(ti), "state": name})
+        prev = code
+    return out
 
 
 def _fmt(v: Any) -> str:
@@ -189,8 +243,15 @@ def format_summary(s: dict) -> str:
     for e in s["timeline"] or [{"t_s": None, "source": "-", "mode": "no autopilot heartbeat", "armed": None,
                                 "events": []}]:
         lines.append(f"  t+{_fmt(e['t_s']):>8} s  {e['source']:>6}  {e['mode']:<14} "
-                     f"{'ARMED' if e['armed'] else ('disarmed' if e['armed'] is False else '')}"
-                     f"  ({', '.join(e['events'])})")
+                     f"{'ARMED' if e['armed'] else ('disarmed' if e['armed'] is False else ''):<8} "
+                     f"{e.get('system_status', '')}  ({', '.join(e['events'])})")
+    if s["sim_events"]:
+        lines.append("Simulation events (plant truth, simulation time):")
+        for e in s["sim_events"]:
+            lines.append(f"  t={_fmt(e['t_sim_s']):>8} s  {e['event']}")
+    if s["companion_states"]:
+        lines.append("Companion states (its own IBVS array, frame time):")
+        lines.append("  " + ", ".join(f"{_fmt(e['t_sim_s'])} s {e['state']}" for e in s["companion_states"]))
     lines.append("STATUSTEXT:")
     for e in s["statustext"] or [{"t_s": None, "source": "-", "severity": "", "text": "none"}]:
         lines.append(f"  t+{_fmt(e['t_s']):>8} s  {e['source']:>6}  {e['severity']:<9} {e['text']}")

@@ -13,8 +13,9 @@ report. Sources:
   time = time_boot_ms [s since boot].
 * ``heartbeats``: the vehicle's HEARTBEATs with wall time [s since epoch].
 
-Samples of truth/ibvs whose time does not increase (duplicates when the same message went out
-on two links) are dropped.
+Samples of truth/ibvs whose time goes backwards are dropped; of several with the same time
+(the same message sent on two links, or a plant holding simulation time while it waits for the
+companion) the last one is kept, so its wall time marks when simulation time moved on.
 """
 
 from __future__ import annotations
@@ -100,6 +101,8 @@ def _array_table(rows: list[tuple[int, float, list[float]]], layout: wire.ArrayL
         if tu > last:
             kept.append((tu, wall, data))
             last = tu
+        elif tu == last:          # the same instant again (second link, or a plant holding time):
+            kept[-1] = (tu, wall, data)   # keep the latest wall time, so rtf excludes the wait
     if not kept:
         return None
     n = len(layout.names)

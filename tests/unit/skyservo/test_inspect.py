@@ -47,6 +47,11 @@ def test_summary_of_the_scripted_flight(scripted_flight):
     timeline = [(round(e["t_s"], 6), e["mode"], e["armed"]) for e in s["timeline"]]
     assert timeline == [(0.0, "POSCTL", False), (0.5, "POSCTL", True), (1.0, "OFFBOARD", True),
                         (14.0, "LOITER", True)]          # wall time = sim time / 2
+    assert {e["system_status"] for e in s["timeline"]} == {"ACTIVE"} and "status ACTIVE" in s["timeline"][0]["events"]
+    assert [(round(e["t_sim_s"], 6), e["event"]) for e in s["sim_events"]] == [
+        (0.0, "not offboard"), (0.0, "marker(s) out of view"), (0.4, "all markers in view"),
+        (2.0, "offboard"), (4.0, "marker(s) out of view"), (4.28, "all markers in view"), (28.0, "not offboard")]
+    assert s["companion_states"] == [{"t_sim_s": 1.0, "state": "tracking"}]
     [st] = s["statustext"]
     assert (st["severity"], st["text"], st["t_s"]) == ("WARNING", "Offboard lost: switching to Hold", 14.0)
     [cmd] = s["commands"]

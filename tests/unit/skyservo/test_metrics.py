@@ -164,3 +164,16 @@ def test_damaged_log_still_yields_metrics(scripted_flight, tmp_path):
     m = compute_metrics(p, scripted_flight.scenario)
     assert m["thrust_sat_frac"] == pytest.approx(30 / 3000, rel=1e-3)
     assert m["duration_s"] == pytest.approx(30.0, abs=0.021)
+
+
+def test_rtf_excludes_a_plant_waiting_at_time_zero(lb, tlog_builder, tmp_path):
+    """A plant holding simulation time at 0 (waiting for the companion) repeats t = 0 for 5 s of wall time."""
+    for j in range(6):
+        tlog_builder.add(lb.W0 - 5.0 + j, mavlink.MAVLink_debug_float_array_message(
+            0, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(0))), compid=wire.TRUTH_COMPID)
+    for k in range(1, 500):
+        tlog_builder.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
+            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(k))), compid=wire.TRUTH_COMPID)
+    m = compute_metrics(tlog_builder.write(tmp_path / "wait.tlog"))
+    assert m["rtf"] == pytest.approx(2.0)
+    assert m["duration_s"] == pytest.approx(499 / 50)
