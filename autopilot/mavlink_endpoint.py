@@ -305,6 +305,7 @@ class MavlinkEndpoint:
         self._last_keepalive_wall = -math.inf
         self._last_keepalive_sim = -math.inf
         self._said: set[str] = set()
+        self._statustext_id = 0
         self._t = 0.0
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": lambda m, c: None,
@@ -348,8 +349,18 @@ class MavlinkEndpoint:
                 logged = True
 
     def statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT to all links; longer than 50 characters -> MAVLink 2 chunks (id, chunk_seq)."""
         log.log(logging.WARNING if severity <= M.MAV_SEVERITY_WARNING else logging.INFO, "STATUSTEXT %s", text)
-        self._emit(M.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0))
+        data = text.encode("utf-8", errors="replace")
+        if len(data) <= 50:
+            self._emit(M.MAVLink_statustext_message(severity, data, 0, 0))
+            return
+        self._statustext_id = self._statustext_id % 65535 + 1
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")  # a full last chunk needs an empty terminator chunk
+        for seq, chunk in enumerate(chunks[:256]):
+            self._emit(M.MAVLink_statustext_message(severity, chunk, self._statustext_id, seq))
 
     def statustext_once(self, key: str, severity: int, text: str) -> None:
         if key not in self._said:

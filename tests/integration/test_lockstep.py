@@ -1,0 +1,213 @@
+"""Lockstep, one frame of actuation delay, offboard-loss failsafes on simulation time.
+
+A pymavlink client plays the companion: it answers the telemetry of camera tick t_k
+(ATTITUDE, sent before frame k) with a SET_ATTITUDE_TARGET stamped t_k, as the companion
+answers frame k. The plant runs PyBullet physics without a camera.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from autopilot.harness import PlantThread, echo_companion, send_setpoint
+from flightcore.config import load_scenario
+from flightcore.frames import euler_from_quat, quat_from_euler
+
+pytestmark = pytest.mark.integration
+M = mavutil.mavlink
+HOVER = 2.0 * 9.81 / 30.0
+INNER_S = 0.01
+
+
+def _scenario(*overrides):
+    return load_scenario("paper", ["wind.enabled=false", "duration=60.0", *overrides])
+
+
+def _recv(conn, mtype, cond=lambda m: True, n=5000):
+    for _ in range(n):
+        m = conn.recv_match(type=mtype, blocking=True, timeout=5)
+        if m is None or cond(m):
+            return m
+    return None
+
+
+def _ack(conn, command, *params):
+    p = list(params) + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(1, 1, command, 0, *p)
+    return _recv(conn, "COMMAND_ACK", lambda m: m.command == command)
+
+
+def _engage(h, q, mode=(29.0, 6.0, 0.0)):
+    """Stream 1.2 s of setpoints, switch to the offboard mode, return the last telemetry ms."""
+    c = h.companion
+    start = _recv(c, "ATTITUDE").time_boot_ms
+    echo_companion(c, start + 1200, q, HOVER)
+    assert _ack(c, 176, *mode).result == M.MAV_RESULT_ACCEPTED
+    return _recv(c, "ATTITUDE").time_boot_ms
+
+
+def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
+    sc = _scenario("autopilot.lockstep_timeout=5.0")
+    with PlantThread(sc) as h:
+        c = h.companion
+        _engage(h, quat_from_euler(0.0, 0.0, 0.0))
+        # answer each tick t_k with a distinctive yaw, every 5th one 0.15 s late (wall time;
+        # answers stay in order).
+        # The plant sends the telemetry of t_{k+2} only after stepping past t_{k+1}, which it
+        # may not do before frame k's setpoint: so ATTITUDE(T) must never arrive before the
+        # setpoint stamped T - 40 ms was sent.
+        yaw_of: dict[int, float] = {}
+        targets = []
+        queue: list[tuple[float, int]] = []   # (wall time to answer, stamp)
+        violations = []
+        first = None
+        timeouts0, waits0 = h.loop.lockstep_timeouts, h.loop.lockstep_waits
+        while len(yaw_of) < 30:
+            now = time.monotonic()
+            for due, stamp in [x for x in queue if x[0] <= now]:
+                queue.remove((due, stamp))
+                yaw_of[stamp] = 0.001 * (len(yaw_of) + 1)
+                send_setpoint(c, stamp, quat_from_euler(0.0, 0.0, yaw_of[stamp]), HOVER)
+            m = c.recv_match(blocking=True, timeout=0.01)
+            if m is None:
+                continue
+            if m.get_type() == "ATTITUDE_TARGET":
+                targets.append(m)
+            if m.get_type() != "ATTITUDE":
+                continue
+            first = m.time_boot_ms if first is None else first
+            if m.time_boot_ms - 40 >= first and m.time_boot_ms - 40 not in yaw_of:
+                violations.append(m.time_boot_ms)
+            delay = 0.15 if (m.time_boot_ms // 20) % 5 == 4 else 0.0
+            due = max([now + delay] + [d for d, _ in queue])   # in order, like a real companion
+            queue.append((due, m.time_boot_ms))
+        assert violations == []
+        # ATTITUDE_TARGET at t_j carries the setpoint of frame j-2: stamped t_{j-2}, activated at
+        # t_{j-1}, it drove the inner steps up to t_j (one frame of actuation delay).
+        checked = 0
+        for tgt in targets:
+            src = tgt.time_boot_ms - 40
+            if src in yaw_of:
+                assert euler_from_quat(tgt.q)[2] == pytest.approx(yaw_of[src], abs=2e-6), tgt.time_boot_ms
+                checked += 1
+        assert checked >= 25
+        assert h.loop.lockstep_timeouts == timeouts0      # every wait ended with its setpoint
+        assert h.loop.lockstep_waits - waits0 >= 5        # at least the five slow answers
+
+
+def _failsafe_timing(tlog_path, last_sp_stamp):
+    """From the plant's own log: (receipt bound lo, hi) of the last setpoint and the failsafe
+    tick, in sim seconds. Records are in processing order; ATTITUDE is at 100 Hz."""
+    log = mavutil.mavlink_connection(str(tlog_path))
+    last_att = None
+    receipt_att = None
+    fs_text_seen = False
+    fs_t = None
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        t = m.get_type()
+        if t == "ATTITUDE" and m.get_srcComponent() == 1:
+            last_att = m.time_boot_ms / 1000.0
+            if fs_text_seen and fs_t is None:
+                fs_t = last_att
+        elif t == "SET_ATTITUDE_TARGET" and m.time_boot_ms == last_sp_stamp:
+            receipt_att = last_att
+        elif t == "STATUSTEXT" and "offboard lost" in m.text and fs_t is None:
+            fs_text_seen = True
+    return receipt_att, fs_t
+
+
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_offboard_loss_failsafe_on_sim_time(tmp_path, realtime):
+    with PlantThread(_scenario(), out=tmp_path, realtime=realtime) as h:
+        c = h.companion
+        _recv(h.gcs, "HEARTBEAT")   # the client learns the plant's address from its first packet
+        assert _ack(h.gcs, 511, float(M.MAVLINK_MSG_ID_ATTITUDE), 10000.0).result == 0  # 100 Hz
+        q = quat_from_euler(0.0, 0.0, 0.0)
+        now = _engage(h, q)
+        seen = echo_companion(c, now + 400, q, HOVER, stop_after_ms=now + 300)
+        last_stamp = max(m.time_boot_ms for m in seen["ATTITUDE"] if m.time_boot_ms < now + 300)
+        # the companion is gone now: the plant must leave OFFBOARD for HOLD by itself
+        txt = _recv(c, "STATUSTEXT", lambda m: "offboard lost" in m.text, n=20000)
+        assert txt is not None and txt.severity == M.MAV_SEVERITY_CRITICAL
+        hb = _recv(c, "HEARTBEAT")
+        assert hb.custom_mode == 4 << 16 | 3 << 24 and hb.system_status == 5  # HOLD, CRITICAL
+        _recv(c, "ATTITUDE")
+    receipt, fs_t = _failsafe_timing(tmp_path / "flight.tlog", last_stamp)
+    assert receipt is not None and fs_t is not None
+    # receipt happened at sim time receipt or receipt + 10 ms; the failsafe tick at fs_t
+    lo, hi = fs_t - receipt - INNER_S, fs_t - receipt
+    print(f"failsafe after {lo:.3f}..{hi:.3f} s of sim time ({'realtime' if realtime else 'lockstep'})")
+    assert 1.0 - INNER_S - 1e-6 <= lo <= 1.0 + INNER_S + 1e-6
+    assert hi <= 1.0 + 2 * INNER_S + 1e-6
+
+
+def test_lockstep_advances_at_wall_pace_once_the_companion_stops(tmp_path):
+    with PlantThread(_scenario("autopilot.lockstep_timeout=0.2")) as h:
+        c = h.companion
+        start = _recv(c, "ATTITUDE").time_boot_ms
+        echo_companion(c, start + 200, quat_from_euler(0, 0, 0), HOVER)
+        t0_wall = time.monotonic()
+        first = _recv(c, "ATTITUDE").time_boot_ms
+        # no answers any more: after at most two bounded waits it keeps going
+        later = _recv(c, "ATTITUDE", lambda m: m.time_boot_ms >= first + 1500)
+        assert later is not None
+        waited = time.monotonic() - t0_wall
+        assert h.loop.lockstep_timeouts >= 1
+    # simulation time did not run away from the wall clock (paced), nor stall
+    assert later.time_boot_ms - first <= 1000 * waited + 250
+
+
+def test_wait_for_companion_holds_time_at_zero():
+    with PlantThread(_scenario(), wait_for_companion=True) as h:
+        c = h.companion
+        stamps = []
+        for _ in range(2):   # two wall-clock keep-alive heartbeats: ~1 s of wall time
+            hb = _recv(c, "HEARTBEAT")
+            assert hb is not None and hb.custom_mode == 4 << 16 | 3 << 24
+        for _ in range(10):
+            m = c.recv_match(type="ATTITUDE", blocking=False)
+            if m is None:
+                break
+            stamps.append(m.time_boot_ms)
+        assert set(stamps) <= {0}
+        assert h.loop.plant.t == 0.0
+        send_setpoint(c, 0, quat_from_euler(0, 0, 0), HOVER)
+        m = _recv(c, "ATTITUDE", lambda m: m.time_boot_ms > 0)
+        assert m is not None and m.time_boot_ms == 20
+
+
+def test_ardupilot_guided_timeout_levels_and_holds_altitude():
+    tilt = quat_from_euler(math.radians(4.0), 0.0, 0.0)
+    with PlantThread(_scenario(), personality="ardupilot") as h:
+        c = h.companion
+        # climb-rate semantics (GUID_OPTIONS bit 3 clear): 0.5 = hold altitude
+        _recv(h.gcs, "HEARTBEAT")
+        h.gcs.mav.param_set_send(1, 1, b"GUID_OPTIONS", 0.0, M.MAV_PARAM_TYPE_REAL32)
+        assert _recv(h.gcs, "PARAM_VALUE", lambda m: m.param_id == "GUID_OPTIONS").param_value == 0.0
+        start = _recv(c, "ATTITUDE").time_boot_ms
+        echo_companion(c, start + 1200, tilt, 0.5)
+        assert _ack(c, 176, 1.0, 20.0).result == M.MAV_RESULT_ACCEPTED      # GUIDED_NOGPS
+        now = _recv(c, "ATTITUDE").time_boot_ms
+        seen = echo_companion(c, now + 1500, tilt, 0.5)
+        assert seen["ATTITUDE"][-1].roll == pytest.approx(math.radians(4.0), abs=math.radians(0.5))
+        z_cmd = seen["LOCAL_POSITION_NED"][-1].z
+        stop_ms = seen["ATTITUDE"][-1].time_boot_ms
+        # companion gone: after GUID_TIMEOUT (3 s) level, hold altitude, stay in GUIDED_NOGPS
+        txt = _recv(c, "STATUSTEXT", lambda m: "GUID_TIMEOUT" in m.text or "Guided timeout" in m.text,
+                    n=50000)
+        assert txt is not None
+        late = _recv(c, "ATTITUDE", lambda m: m.time_boot_ms >= stop_ms + 3000 + 4000, n=100000)
+        assert abs(late.roll) < math.radians(0.5) and abs(late.pitch) < math.radians(0.5)
+        hb = _recv(c, "HEARTBEAT")
+        assert hb.custom_mode == 20
+        pos = _recv(c, "LOCAL_POSITION_NED")
+        assert abs(pos.vz) < 0.1
+        # the altitude held is where the timeout caught it (drifts little before)
+        assert pos.z == pytest.approx(z_cmd, abs=0.3)
