@@ -229,7 +229,7 @@ class FastRenderer:
         _check_pose(vehicle_pos, vehicle_quat, target)
         W, H = self.K.width, self.K.height
         G = board_plane_homography(vehicle_pos, vehicle_quat, self.R_BC, self.K, target)
-        tex0, _, outline = self._level(0)
+        _, _, outline = self._level(0)
         # Depth of the board outline corners picks the texture level and detects the horizon.
         pts = np.column_stack((outline, np.ones(4))) @ G.T
         z = pts[:, 2]  # = Z_c since the last row of K is (0, 0, 1)
