@@ -28,6 +28,9 @@ from skyservo.series import LogSeries, extract_series
 from skyservo.tlog import Tlog, read_tlog, stderr_progress
 
 
+MAX_TEXT_EVENTS = 30   # simulation events / companion states shown in the text summary
+
+
 def _enum_name(enum: str, value: int, prefix: str) -> str:
     entry = mavlink.enums.get(enum, {}).get(value)
     return entry.name.removeprefix(prefix) if entry else str(value)
@@ -247,11 +250,16 @@ def format_summary(s: dict) -> str:
                      f"{e.get('system_status', '')}  ({', '.join(e['events'])})")
     if s["sim_events"]:
         lines.append("Simulation events (plant truth, simulation time):")
-        for e in s["sim_events"]:
+        for e in s["sim_events"][:MAX_TEXT_EVENTS]:
             lines.append(f"  t={_fmt(e['t_sim_s']):>8} s  {e['event']}")
+        if len(s["sim_events"]) > MAX_TEXT_EVENTS:
+            lines.append(f"  ... {len(s['sim_events']) - MAX_TEXT_EVENTS} more (see --json)")
     if s["companion_states"]:
         lines.append("Companion states (its own IBVS array, frame time):")
-        lines.append("  " + ", ".join(f"{_fmt(e['t_sim_s'])} s {e['state']}" for e in s["companion_states"]))
+        shown = s["companion_states"][:MAX_TEXT_EVENTS]
+        lines.append("  " + ", ".join(f"{_fmt(e['t_sim_s'])} s {e['state']}" for e in shown)
+                     + (f", ... {len(s['companion_states']) - len(shown)} more" if len(shown) < len(s["companion_states"])
+                        else ""))
     lines.append("STATUSTEXT:")
     for e in s["statustext"] or [{"t_s": None, "source": "-", "severity": "", "text": "none"}]:
         lines.append(f"  t+{_fmt(e['t_s']):>8} s  {e['source']:>6}  {e['severity']:<9} {e['text']}")
