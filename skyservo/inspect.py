@@ -14,6 +14,7 @@ import math
 import os
 import sys
 from collections import Counter, defaultdict
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +25,8 @@ from flightcore import wire
 from flightcore.config import Scenario, load_scenario
 from skyservo import modes
 from skyservo.metrics import compute_metrics, resolve_windows
-from skyservo.series import LogSeries, extract_series
-from skyservo.tlog import Tlog, read_tlog, stderr_progress
+from skyservo.series import LogSeries, SeriesCollector
+from skyservo.tlog import ReadStats, Record, Tlog, TlogReader, stderr_progress
 
 
 MAX_TEXT_EVENTS = 30   # simulation events / companion states shown in the text summary
@@ -47,16 +48,27 @@ def _text(value: Any) -> str:
 
 
 def summarize(tlog: Tlog, scenario: Scenario | None = None) -> dict:
-    """Everything ``inspect`` shows, as one JSON-serialisable dict (pure: no I/O)."""
-    records = tlog.records
-    t0 = records[0].wall_time_s if records else 0.0
-    t1 = records[-1].wall_time_s if records else 0.0
-    span = t1 - t0
+    """Everything ``inspect`` shows, as one JSON-serialisable dict, from a log in memory."""
+    return _summarize(tlog.records, lambda: tlog.stats, tlog.path, scenario)
+
+
+def summarize_file(path: Path, scenario: Scenario | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> dict:
+    """:func:`summarize` in one streaming pass over ``path`` (memory grows with the series only)."""
+    reader = TlogReader(path, progress=progress)
+    return _summarize(reader, lambda: reader.stats, path, scenario)
+
+
+def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], path: Path,
+               scenario: Scenario | None) -> dict:
+    collector = SeriesCollector()
+    n_messages = 0
+    t0 = t1 = None
     by_type: Counter = Counter()
     by_source: dict[str, Counter] = defaultdict(Counter)
     vehicles: dict[str, dict] = {}
     timeline: list[dict] = []
-    last_state: dict[str, tuple[str, bool]] = {}
+    last_state: dict[str, tuple[str, bool, str]] = {}
     statustext: list[dict] = []
     chunks: dict[tuple[str, int], dict] = {}
     commands: list[dict] = []
@@ -67,6 +79,11 @@ def summarize(tlog: Tlog, scenario: Scenario | None = None) -> dict:
     sys_status: dict[str, dict] = {}
 
     for rec in records:
+        collector.add(rec)
+        n_messages += 1
+        if t0 is None:
+            t0 = rec.wall_time_s
+        t1 = rec.wall_time_s
         msg = rec.msg
         mtype = msg.get_type()
         src = _src(msg)
@@ -139,17 +156,18 @@ def summarize(tlog: Tlog, scenario: Scenario | None = None) -> dict:
             s["errors_comm_max"] = max(s["errors_comm_max"], msg.errors_comm)
             s["errors_count_last"] = [msg.errors_count1, msg.errors_count2, msg.errors_count3, msg.errors_count4]
 
+    span = (t1 - t0) if t0 is not None else 0.0
     rate = (lambda n: n / span) if span > 0 else (lambda n: None)
-    series = extract_series(tlog)
+    series = collector.result()
     windows = resolve_windows(series, scenario)
-    stats = tlog.stats
+    stats = stats_of()
     return {
-        "file": str(tlog.path),
+        "file": str(path),
         "size_bytes": stats.size_bytes,
         "records": stats.records,
-        "messages": len(records),
-        "wall_start_s": t0 if records else None,
-        "wall_duration_s": span if records else None,
+        "messages": n_messages,
+        "wall_start_s": t0,
+        "wall_duration_s": span if t0 is not None else None,
         "sim_duration_s": (float(series.truth.t[-1] - series.truth.t[0]) if series.truth is not None else None),
         "vehicles": list(vehicles.values()),
         "sim_events": _sim_events(series),
@@ -334,9 +352,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"skyservo inspect: {args.log}: no such file", file=sys.stderr)
         return 2
     scenario = scenario_for_log(args.log, args.scenario)
-    tlog = read_tlog(args.log, progress=stderr_progress(f"reading {args.log.name}", sys.stderr,
-                                                        progress_enabled(sys.stderr)))
-    summary = summarize(tlog, scenario)
+    summary = summarize_file(args.log, scenario, progress=stderr_progress(
+        f"reading {args.log.name}", sys.stderr, progress_enabled(sys.stderr)))
     text = json.dumps(json_safe(summary), indent=2, allow_nan=False) if args.json else format_summary(summary)
     try:
         print(text)

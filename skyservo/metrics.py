@@ -39,7 +39,7 @@ import numpy as np
 
 from flightcore.config import Scenario
 from skyservo.series import LogSeries, Table, extract_series
-from skyservo.tlog import Tlog, read_tlog
+from skyservo.tlog import Tlog, TlogReader
 
 CALM_START_S = 5.0           # calm window starts after the initial transient
 XY_TOLERANCE_M = 0.15
@@ -110,7 +110,7 @@ def compute_metrics(log: str | os.PathLike | Tlog | LogSeries, scenario: Scenari
     if isinstance(log, LogSeries):
         series = log
     else:
-        series = extract_series(log if isinstance(log, Tlog) else read_tlog(log))
+        series = extract_series(log if isinstance(log, Tlog) else TlogReader(log))
     win = resolve_windows(series, scenario)
     out = empty_metrics()
     why: dict[str, str] = out["unavailable"]

@@ -30,7 +30,7 @@ from matplotlib.figure import Figure
 
 from skyservo.metrics import METRIC_KEYS, NESTED, Windows, compute_metrics, resolve_windows
 from skyservo.series import LogSeries, Table, extract_series
-from skyservo.tlog import read_tlog, stderr_progress
+from skyservo.tlog import TlogReader, stderr_progress
 
 _TIME_LABEL = {"sim": "t [s] (simulation time)", "boot": "t [s] (time since boot)"}
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
@@ -482,15 +482,16 @@ def main(args: argparse.Namespace) -> int:
     runs, metrics, sources = [], {}, {}
     for label, path in zip(labels, args.logs):
         scenario = scenario_for_log(path, args.scenario)
-        tlog = read_tlog(path, progress=stderr_progress(f"reading {path.name}", sys.stderr,
-                                                        progress_enabled(sys.stderr)))
-        series = extract_series(tlog)
+        reader = TlogReader(path, progress=stderr_progress(f"reading {path.name}", sys.stderr,
+                                                           progress_enabled(sys.stderr)))
+        series = extract_series(reader)
         windows = resolve_windows(series, scenario)
         runs.append(RunData(label, series, windows))
         metrics[label] = compute_metrics(series, scenario)
-        note = f"{path} ({len(tlog)} messages; windows from {windows.source}"
-        if tlog.stats.damage:
-            note += f"; {len(tlog.stats.damage)} damaged region(s), first at byte {tlog.stats.damage[0].offset}"
+        note = f"{path} ({sum(series.counts.values())} messages; windows from {windows.source}"
+        if reader.stats.damage:
+            first = reader.stats.damage[0]
+            note += f"; {len(reader.stats.damage)} damaged region(s), first at byte {first.offset}"
         sources[label] = note + ")"
     result = make_report(runs, metrics, out_dir, sources)
     print(f"report: {len(result.figures)} figures and index.html in {out_dir}")

@@ -1,6 +1,7 @@
 """Time series extracted from a tlog: simulation truth, companion signals, vehicle telemetry.
 
-Pure data out of a :class:`skyservo.tlog.Tlog` (already in memory), for the metrics and the
+Pure data out of a stream of :class:`skyservo.tlog.Record` (a Tlog in memory or a TlogReader
+streaming a large file; rows are kept compact, messages are not), for the metrics and the
 report. Sources:
 
 * ``truth``: DEBUG_FLOAT_ARRAY array_id 1 ("SIMTRUTH", layout ``wire.TRUTH``) from the truth
@@ -21,7 +22,9 @@ companion) the last one is kept, so its wall time marks when simulation time mov
 from __future__ import annotations
 
 import math
+from array import array
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +33,7 @@ from flightcore import wire
 from flightcore.errors import FrameError
 from flightcore.frames import euler_from_quat
 from skyservo import modes
-from skyservo.tlog import Tlog
+from skyservo.tlog import Record
 
 
 @dataclass(frozen=True)
@@ -93,9 +96,9 @@ class LogSeries:
     counts: dict[str, int] = field(default_factory=dict)
 
 
-def _array_table(rows: list[tuple[int, float, list[float]]], layout: wire.ArrayLayout) -> Table | None:
+def _array_table(rows: list[tuple[int, float, array]], layout: wire.ArrayLayout) -> Table | None:
     """(time_usec, wall, data) rows -> Table with strictly increasing time."""
-    kept: list[tuple[int, float, list[float]]] = []
+    kept: list[tuple[int, float, array]] = []
     last = -1
     for tu, wall, data in rows:
         if tu > last:
@@ -106,88 +109,106 @@ def _array_table(rows: list[tuple[int, float, list[float]]], layout: wire.ArrayL
     if not kept:
         return None
     n = len(layout.names)
-    arr = np.array([d[:n] for _, _, d in kept], dtype=float)
+    arr = np.array([d[:n] for _, _, d in kept], dtype=float).reshape(len(kept), n)
     t = np.array([k[0] for k in kept], dtype=float) * 1e-6
     cols = {name: arr[:, i] for i, name in enumerate(layout.names)}
     return Table(t, cols, "sim", np.array([k[1] for k in kept]))
 
 
-def _pick_source(msgs_by_src: dict[tuple[int, int], list], vehicle: tuple[int, int] | None) -> list:
-    if not msgs_by_src:
-        return []
-    if vehicle in msgs_by_src:
-        return msgs_by_src[vehicle]
-    return max(msgs_by_src.values(), key=len)
+def _attitude_row(m) -> tuple:
+    return (m.time_boot_ms, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
 
 
-def extract_series(tlog: Tlog) -> LogSeries:
-    """Pull every series the tools use out of ``tlog`` (never raises on missing messages)."""
-    truth_rows: list = []
-    ibvs_rows: list = []
-    by_type: dict[str, dict[tuple[int, int], list]] = {"ATTITUDE": {}, "LOCAL_POSITION_NED": {},
-                                                        "ATTITUDE_TARGET": {}}
-    hb_by_src: dict[tuple[int, int], list[Heartbeat]] = {}
-    counts: Counter = Counter()
-    first_wall = last_wall = None
-    for rec in tlog.records:
+def _position_row(m) -> tuple:
+    return (m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz)
+
+
+def _target_row(m) -> tuple:
+    try:
+        rpy = euler_from_quat(tuple(m.q))
+    except FrameError:          # a zero or NaN quaternion (attitude ignored by type_mask)
+        rpy = (math.nan,) * 3
+    return (m.time_boot_ms, *rpy, m.thrust)
+
+
+# message type -> (row function, column names after time_boot_ms)
+_BOOT_TABLES = {
+    "ATTITUDE": (_attitude_row, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")),
+    "LOCAL_POSITION_NED": (_position_row, ("x", "y", "z", "vx", "vy", "vz")),
+    "ATTITUDE_TARGET": (_target_row, ("roll_d", "pitch_d", "yaw_d", "thrust")),
+}
+
+
+class SeriesCollector:
+    """Accumulate the series of :class:`LogSeries` one record at a time (compact rows, no messages)."""
+
+    def __init__(self) -> None:
+        self._truth: list = []
+        self._ibvs: list = []
+        self._boot: dict[str, dict[tuple[int, int], list]] = {k: {} for k in _BOOT_TABLES}
+        self._hb: dict[tuple[int, int], list[Heartbeat]] = {}
+        self._counts: Counter = Counter()
+        self._first_wall: float | None = None
+        self._last_wall: float | None = None
+
+    def add(self, rec: Record) -> None:
         msg = rec.msg
         mtype = msg.get_type()
-        counts[mtype] += 1
-        if first_wall is None:
-            first_wall = rec.wall_time_s
-        last_wall = rec.wall_time_s
+        self._counts[mtype] += 1
+        if self._first_wall is None:
+            self._first_wall = rec.wall_time_s
+        self._last_wall = rec.wall_time_s
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if mtype == "DEBUG_FLOAT_ARRAY":
             if msg.array_id == wire.TRUTH.array_id and src[1] == wire.TRUTH_COMPID:
-                truth_rows.append((int(msg.time_usec), rec.wall_time_s, list(msg.data)))
+                self._truth.append((int(msg.time_usec), rec.wall_time_s, array("f", msg.data)))
             elif msg.array_id == wire.IBVS.array_id and src[1] == wire.COMPANION_COMPID:
-                ibvs_rows.append((int(msg.time_usec), rec.wall_time_s, list(msg.data)))
+                self._ibvs.append((int(msg.time_usec), rec.wall_time_s, array("f", msg.data)))
         elif mtype == "HEARTBEAT":
             if modes.is_autopilot_heartbeat(msg.autopilot, msg.type):
-                hb_by_src.setdefault(src, []).append(Heartbeat(rec.wall_time_s, msg.autopilot, msg.type,
-                                                               msg.base_mode, msg.custom_mode,
-                                                               msg.system_status))
-        elif mtype in by_type:
-            by_type[mtype].setdefault(src, []).append((rec.wall_time_s, msg))
-    vehicle = max(hb_by_src, key=lambda s: (len(hb_by_src[s]), s[1] == wire.AUTOPILOT_COMPID)) if hb_by_src else None
-    heartbeats = tuple(hb_by_src.get(vehicle, ())) if vehicle else ()
+                self._hb.setdefault(src, []).append(Heartbeat(rec.wall_time_s, msg.autopilot, msg.type,
+                                                              msg.base_mode, msg.custom_mode, msg.system_status))
+        elif mtype in _BOOT_TABLES:
+            row_fn = _BOOT_TABLES[mtype][0]
+            self._boot[mtype].setdefault(src, []).append((rec.wall_time_s, row_fn(msg)))
 
-    att = _pick_source(by_type["ATTITUDE"], vehicle)
-    attitude = _boot_table(att, {"roll": lambda m: m.roll, "pitch": lambda m: m.pitch, "yaw": lambda m: m.yaw,
-                                 "rollspeed": lambda m: m.rollspeed, "pitchspeed": lambda m: m.pitchspeed,
-                                 "yawspeed": lambda m: m.yawspeed})
-    lpn = _pick_source(by_type["LOCAL_POSITION_NED"], vehicle)
-    local_position = _boot_table(lpn, {k: (lambda m, k=k: getattr(m, k)) for k in ("x", "y", "z", "vx", "vy", "vz")})
-    atg = _pick_source(by_type["ATTITUDE_TARGET"], vehicle)
-    attitude_target = _attitude_target_table(atg)
-    return LogSeries(
-        truth=_array_table(truth_rows, wire.TRUTH),
-        ibvs=_array_table(ibvs_rows, wire.IBVS),
-        attitude=attitude, local_position=local_position, attitude_target=attitude_target,
-        heartbeats=heartbeats, vehicle=vehicle,
-        wall_span=(first_wall, last_wall) if first_wall is not None else None,
-        counts=dict(counts))
+    def result(self) -> LogSeries:
+        hb = self._hb
+        vehicle = max(hb, key=lambda s: (len(hb[s]), s[1] == wire.AUTOPILOT_COMPID)) if hb else None
+        tables = {k: _boot_table(_pick_source(self._boot[k], vehicle), _BOOT_TABLES[k][1]) for k in _BOOT_TABLES}
+        return LogSeries(
+            truth=_array_table(self._truth, wire.TRUTH),
+            ibvs=_array_table(self._ibvs, wire.IBVS),
+            attitude=tables["ATTITUDE"], local_position=tables["LOCAL_POSITION_NED"],
+            attitude_target=tables["ATTITUDE_TARGET"],
+            heartbeats=tuple(hb.get(vehicle, ())) if vehicle else (), vehicle=vehicle,
+            wall_span=(self._first_wall, self._last_wall) if self._first_wall is not None else None,
+            counts=dict(self._counts))
 
 
-def _boot_table(items: list, getters: dict) -> Table | None:
+def _pick_source(rows_by_src: dict[tuple[int, int], list], vehicle: tuple[int, int] | None) -> list:
+    """The vehicle's rows if it sent any, else the most frequent source's."""
+    if not rows_by_src:
+        return []
+    if vehicle in rows_by_src:
+        return rows_by_src[vehicle]
+    return max(rows_by_src.values(), key=len)
+
+
+def _boot_table(items: list, names: tuple[str, ...]) -> Table | None:
     if not items:
         return None
-    t = np.array([m.time_boot_ms for _, m in items], dtype=float) * 1e-3
-    cols = {k: np.array([g(m) for _, m in items], dtype=float) for k, g in getters.items()}
-    return Table(t, cols, "boot", np.array([w for w, _ in items]))
+    arr = np.array([row for _, row in items], dtype=float).reshape(len(items), len(names) + 1)
+    cols = {name: arr[:, i + 1] for i, name in enumerate(names)}
+    return Table(arr[:, 0] * 1e-3, cols, "boot", np.array([w for w, _ in items]))
 
 
-def _attitude_target_table(items: list) -> Table | None:
-    if not items:
-        return None
-    rpy = []
-    for _, m in items:
-        try:
-            rpy.append(euler_from_quat(tuple(m.q)))
-        except FrameError:  # a zero or NaN quaternion (attitude ignored by type_mask)
-            rpy.append((math.nan,) * 3)
-    rpy_arr = np.array(rpy, dtype=float).reshape(-1, 3)
-    t = np.array([m.time_boot_ms for _, m in items], dtype=float) * 1e-3
-    cols = {"roll_d": rpy_arr[:, 0], "pitch_d": rpy_arr[:, 1], "yaw_d": rpy_arr[:, 2],
-            "thrust": np.array([m.thrust for _, m in items], dtype=float)}
-    return Table(t, cols, "boot", np.array([w for w, _ in items]))
+def extract_series(records: Iterable[Record]) -> LogSeries:
+    """Every series the tools use, from a :class:`Tlog`, a :class:`TlogReader` or any records.
+
+    Never raises on missing messages: absent sources are None.
+    """
+    collector = SeriesCollector()
+    for rec in records:
+        collector.add(rec)
+    return collector.result()

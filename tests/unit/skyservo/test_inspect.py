@@ -145,3 +145,8 @@ def test_progress_off_under_ci(monkeypatch):
     monkeypatch.delenv("CI")
     assert insp.progress_enabled(Tty())
     assert not insp.progress_enabled(object())
+
+
+def test_streaming_summary_equals_in_memory(scripted_flight):
+    s = scripted_flight.scenario
+    assert insp.summarize_file(scripted_flight.path, s) == insp.summarize(read_tlog(scripted_flight.path), s)
