@@ -69,6 +69,7 @@ STREAM_ORDER = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                 M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_SYSTEM_TIME,
                 M.MAVLINK_MSG_ID_HOME_POSITION)
 WALL_KEEPALIVE_S = 1.0
+STATUSTEXT_REPEAT_S = 1.0   # an identical STATUSTEXT is not repeated within this much wall time
 
 # MAVFTP opcodes / errors (mavlink-devguide en/services/ftp.md)
 FTP_NAK = 129
@@ -306,6 +307,8 @@ class MavlinkEndpoint:
         self._last_keepalive_sim = -math.inf
         self._said: set[str] = set()
         self._statustext_id = 0
+        self._last_text: dict[str, float] = {}
+        self.statustext_suppressed = 0
         self._t = 0.0
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": lambda m, c: None,
@@ -350,6 +353,13 @@ class MavlinkEndpoint:
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT to all links; longer than 50 characters -> MAVLink 2 chunks (id, chunk_seq)."""
+        now = self.clock()
+        if self._last_text.get(text, -math.inf) > now - STATUSTEXT_REPEAT_S:
+            self.statustext_suppressed += 1   # the same text within a second: flood guard
+            return
+        self._last_text[text] = now
+        if len(self._last_text) > 256:
+            self._last_text.clear()
         log.log(logging.WARNING if severity <= M.MAV_SEVERITY_WARNING else logging.INFO, "STATUSTEXT %s", text)
         data = text.encode("utf-8", errors="replace")
         if len(data) <= 50:
