@@ -30,10 +30,17 @@ def vehicle_type_name(mav_type: int) -> str:
     return entry.name.removeprefix("MAV_TYPE_") if entry else f"TYPE({mav_type})"
 
 
+# MAV_TYPEs that are components, not vehicles (their heartbeats carry no flight mode).
+_NOT_VEHICLES = frozenset(
+    getattr(mavlink, f"MAV_TYPE_{n}") for n in (
+        "GCS", "ONBOARD_CONTROLLER", "ANTENNA_TRACKER", "GIMBAL", "ADSB", "CAMERA", "CHARGING_STATION",
+        "FLARM", "SERVO", "ODID", "BATTERY", "PARACHUTE", "LOG", "OSD", "IMU", "GPS", "WINCH", "ILLUMINATOR",
+        "GRIPPER") if hasattr(mavlink, f"MAV_TYPE_{n}"))
+
+
 def is_autopilot_heartbeat(autopilot: int, mav_type: int) -> bool:
-    """True for a flight controller's heartbeat (not a GCS, companion or other peripheral)."""
-    return (autopilot != mavlink.MAV_AUTOPILOT_INVALID
-            and mav_type not in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER))
+    """True for a flight controller's heartbeat (not a GCS, companion, gimbal or other peripheral)."""
+    return autopilot != mavlink.MAV_AUTOPILOT_INVALID and mav_type not in _NOT_VEHICLES
 
 
 def mode_name(autopilot: int, mav_type: int, base_mode: int, custom_mode: int) -> str:

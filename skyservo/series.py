@@ -174,7 +174,8 @@ class SeriesCollector:
 
     def result(self) -> LogSeries:
         hb = self._hb
-        vehicle = max(hb, key=lambda s: (len(hb[s]), s[1] == wire.AUTOPILOT_COMPID)) if hb else None
+        # the autopilot component (compid 1) if it sent heartbeats, else the most frequent source
+        vehicle = max(hb, key=lambda s: (s[1] == wire.AUTOPILOT_COMPID, len(hb[s]))) if hb else None
         tables = {k: _boot_table(_pick_source(self._boot[k], vehicle), _BOOT_TABLES[k][1]) for k in _BOOT_TABLES}
         return LogSeries(
             truth=_array_table(self._truth, wire.TRUTH),

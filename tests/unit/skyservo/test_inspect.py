@@ -7,6 +7,7 @@ import json
 from collections import Counter
 
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightcore.config import dump_scenario
 from skyservo import inspect as insp
@@ -34,6 +35,10 @@ def test_mode_names_px4_and_ardupilot():
     assert modes.is_offboard(px4, quad, 0, 6 << 16) and not modes.is_offboard(px4, quad, 0, 3 << 16)
     assert modes.is_offboard(ardu, quad, 1, 20) and not modes.is_offboard(ardu, quad, 1, 9)
     assert modes.is_armed(209) and not modes.is_armed(81)
+    assert modes.is_autopilot_heartbeat(ardu, quad) and modes.is_autopilot_heartbeat(px4, 13)
+    assert not modes.is_autopilot_heartbeat(ardu, mavlink.MAV_TYPE_GIMBAL)      # ArduPilot-made gimbal
+    assert not modes.is_autopilot_heartbeat(mavlink.MAV_AUTOPILOT_INVALID, quad)
+    assert not modes.is_autopilot_heartbeat(px4, mavlink.MAV_TYPE_GCS)
 
 
 def test_summary_of_the_scripted_flight(scripted_flight):
