@@ -123,7 +123,6 @@ class _Parser:
 
     def __init__(self) -> None:
         self.mav = mavlink.MAVLink(None)
-        self.mav.robust_parsing = True
 
     def decode(self, frame: bytes) -> tuple[Any | None, str]:
         try:
@@ -179,9 +178,12 @@ def _lines_up(buf: Any, pos: int, size: int, ts: int) -> bool:
 class TlogReader:
     """Iterate over the records of a tlog, surviving damage.
 
-    >>> reader = TlogReader("flight.tlog")
-    >>> for rec in reader: ...        # Record(wall_time_s, msg, offset)
-    >>> reader.stats.damage            # list of Damage, filled while iterating
+    Example::
+
+        reader = TlogReader("flight.tlog")
+        for rec in reader:             # Record(wall_time_s, msg, offset, signed, version)
+            ...
+        reader.stats.damage            # list of Damage, complete once iteration ends
 
     Parameters
     ----------
