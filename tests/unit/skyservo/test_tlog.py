@@ -173,3 +173,21 @@ def test_encode_record_layout():
 def test_missing_file_is_an_oserror(tmp_path):
     with pytest.raises(OSError):
         read_tlog(Path(tmp_path / "nope.tlog"))
+
+
+def test_any_single_byte_error_in_a_frame_costs_exactly_that_record(small, tmp_path):
+    """CRC-16/X.25 catches every single-byte error, so the damage is located at the hit record
+    and every other record is recovered (seeded random positions and values)."""
+    path, data, offs, written = small
+    rnd = random.Random(20261213)
+    p = tmp_path / "fuzz.tlog"
+    for _ in range(40):
+        i = rnd.randrange(len(offs))
+        end = offs[i + 1] if i + 1 < len(offs) else len(data)
+        pos = rnd.randrange(offs[i] + 8, end)          # inside the frame, not the timestamp
+        bad = bytearray(data)
+        bad[pos] ^= rnd.randrange(1, 256)
+        p.write_bytes(bytes(bad))
+        tl = read_tlog(p)
+        assert [d.offset for d in tl.stats.damage] == [offs[i]], (i, pos)
+        assert len(tl) == len(written) - 1, (i, pos)
