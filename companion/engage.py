@@ -211,7 +211,7 @@ def engage_step(state: EngageState, inp: EngageInputs, p: EngageParams) -> tuple
         if v.offboard_ack is not None and v.offboard_ack not in _ACK_OK:
             msg = ((WARNING, f"offboard request refused (MAV_RESULT {v.offboard_ack}); streaming again"),)
             return _go(state, "streaming", t, stream_start=t), Decision("hover", messages=msg,
-                                                                          waiting_for="offboard refused")
+                                                                          waiting_for="streaming before retrying offboard")
         why = _not_ready(v, seen, p)
         if why:  # markers gone, link lost or someone chose another mode: stop asking
             return _go(state, "waiting", t), Decision("hover", waiting_for=why)

@@ -1,0 +1,403 @@
+"""Wire test: the companion (companion.app.run) against a scripted pymavlink autopilot on 127.0.0.1.
+
+The scripted autopilot drives a lockstep loop like the plant's: for frame k it sends ATTITUDE and
+LOCAL_POSITION_NED stamped t_k, hands frame k to the companion (in-process frame source), and
+waits for the SET_ATTITUDE_TARGET stamped t_k. It answers COMMAND_LONG like PX4/ArduPilot
+(a forwarded ACK for someone else first, then ours), PARAM_REQUEST_READ, and records
+everything, so the assertions are on what went over the wire.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from companion.app import CompanionOptions, run
+from companion.camera_sources import Frame, QueueSource
+from flightcore import wire
+from flightcore.config import load_scenario
+
+pytestmark = pytest.mark.integration
+
+DT_MS = 20
+PX4_HOLD = 4 << 16 | 3 << 24
+PX4_OFFBOARD = 6 << 16
+PX4_POSCTL = 3 << 16
+AP_LOITER, AP_GUIDED_NOGPS = 5, 20
+STATE = {name: i for i, name in enumerate(wire.COMPANION_STATES)}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def board_image(sc, visible: bool = True) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """Mono8 view straight down from z_d above the board (heading 0): the desired pose."""
+    w, h = sc.camera.resolution
+    f = sc.camera.focal_length
+    fx, fy = f * w / sc.camera.sensor_size[0], f * h / sc.camera.sensor_size[1]
+    cx, cy = w / 2.0, h / 2.0
+    img = np.full((h, w), 150, np.uint8)
+    if visible:
+        a, b, z = sc.target.board_length, sc.target.board_width, sc.outer.z_d
+        board = ((a / 2, -b / 2), (a / 2, b / 2), (-a / 2, b / 2), (-a / 2, -b / 2))  # FL, FR, RR, RL
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, sc.target.dictionary))
+        side = int(round(fx * sc.target.marker_size / z))
+        for mid, (x, y) in zip(sc.target.marker_ids, board):
+            col, row = cx + fx * x / z, cy + fy * y / z   # u along body x (forward), n along body y
+            m = cv2.aruco.generateImageMarker(d, mid, side)
+            m = cv2.copyMakeBorder(m, 6, 6, 6, 6, cv2.BORDER_CONSTANT, value=255)
+            r0, c0 = int(round(row - m.shape[0] / 2)), int(round(col - m.shape[1] / 2))
+            img[r0:r0 + m.shape[0], c0:c0 + m.shape[1]] = m
+    return img, (fx, fy, cx, cy)
+
+
+class FlatTarget:
+    """Target truth: a board at rest (what the plant's zenoh target key would carry)."""
+
+    def at(self, stamp_us):
+        return (0.0,) * 11
+
+    def close(self):
+        pass
+
+
+class ScriptedAutopilot:
+    """A minimal PX4 / ArduPilot on the companion link, stepped frame by frame by the test."""
+
+    def __init__(self, port: int, personality: str = "px4", mode: int | None = None, armed: bool = True,
+                 guid_options: float = 8.0, signing_key: bytes | None = None):
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self.personality = personality
+        self.mode = mode if mode is not None else (PX4_HOLD if personality == "px4" else AP_LOITER)
+        self.armed = armed
+        self.guid_options = guid_options
+        self.setpoints: dict[int, object] = {}
+        self.commands: list[tuple[int, object]] = []   # (frame index, COMMAND_LONG)
+        self.statustexts: list[tuple[int, str]] = []
+        self.ibvs: dict[int, dict] = {}
+        self.param_requests: list[str] = []
+        self.companion_heartbeats = 0
+        self.unsigned = 0
+        self.k = 0
+        self.mav = self.conn.mav
+
+    def heartbeat(self):
+        ap = 12 if self.personality == "px4" else 3
+        base = 1 | (128 if self.armed else 0)
+        self.mav.heartbeat_send(2, ap, base, self.mode, 4)
+
+    def set_mode(self, custom_mode: int):
+        self.mode = custom_mode
+        self.heartbeat()
+
+    def _handle(self, m):
+        t = m.get_type()
+        if m.get_srcComponent() == wire.COMPANION_COMPID and not m.get_signed():
+            self.unsigned += 1
+        if t == "SET_ATTITUDE_TARGET":
+            self.setpoints[m.time_boot_ms] = m
+        elif t == "HEARTBEAT":
+            self.companion_heartbeats += 1
+        elif t == "DEBUG_FLOAT_ARRAY" and m.array_id == wire.IBVS.array_id:
+            self.ibvs[m.time_usec // 1000] = wire.IBVS.unpack(list(m.data))
+        elif t == "STATUSTEXT":
+            self.statustexts.append((self.k, m.text))
+        elif t == "PARAM_REQUEST_READ":
+            name = m.param_id
+            self.param_requests.append(name)
+            if name == "GUID_OPTIONS":
+                self.mav.param_value_send(b"GUID_OPTIONS", self.guid_options, 9, 1, 0)
+        elif t == "COMMAND_LONG":
+            self.commands.append((self.k, m))  # sent just before the setpoint of frame k
+            src = (m.get_srcSystem(), m.get_srcComponent())
+            # a router forwarding someone else's ACK (MAVProxy does this): must be ignored
+            self.mav.command_ack_send(m.command, 2, 0, 0, 255, 230)
+            if m.command == 176:
+                p2, p3 = int(m.param2), int(m.param3)
+                self.mode = (p2 << 16 | p3 << 24) if self.personality == "px4" else p2
+            elif m.command == 400:
+                self.armed = m.param1 == 1.0
+            self.mav.command_ack_send(m.command, 0, 0, 0, *src)
+            self.heartbeat()
+
+    def pump(self, timeout_s: float = 0.0, until_stamp: int | None = None) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            m = self.conn.recv_match(blocking=False)
+            if m is not None:
+                self._handle(m)
+                if until_stamp is not None and until_stamp in self.setpoints:
+                    return True
+                continue
+            if until_stamp is None and time.monotonic() >= deadline:
+                return False
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.0005)
+
+    def wait_companion(self, timeout_s: float = 5.0):
+        deadline = time.monotonic() + timeout_s
+        while self.companion_heartbeats == 0 and not self.param_requests:
+            assert time.monotonic() < deadline, "companion never answered the heartbeat"
+            self.heartbeat()
+            self.pump(0.1)
+
+    def step(self, source: QueueSource, image, intr, yaw: float = 0.0):
+        """Frame k: state stamped t_k, then the frame; wait for the setpoint stamped t_k."""
+        t_ms = self.k * DT_MS
+        if self.k % 25 == 0:
+            self.heartbeat()
+        self.mav.attitude_send(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+        self.mav.local_position_ned_send(t_ms, 0.0, 0.0, -2.5, 0.0, 0.0, 0.0)
+        source.put(Frame(self.k, t_ms * 1000, image, intr, time.monotonic()))
+        assert self.pump(5.0, until_stamp=t_ms), f"no setpoint stamped {t_ms} ms"
+        self.k += 1
+
+    def modes_requested(self):
+        return [(k, int(m.param2), int(m.param3)) for k, m in self.commands if m.command == 176]
+
+    def close(self):
+        self.conn.close()
+
+
+@pytest.fixture
+def scenario():
+    return load_scenario("paper", ["companion.engage_after=0.5", "companion.lost_keep=0.3",
+                                   "companion.lost_hold=1.0"])
+
+
+class Companion:
+    """companion.app.run on a thread with an in-process frame source."""
+
+    def __init__(self, sc, port, tmp_path, **kw):
+        self.source = QueueSource("test frames", clock="autopilot")
+        self.opts = CompanionOptions(scenario=sc, mavlink=f"udpin:127.0.0.1:{port}", out=tmp_path,
+                                     heartbeat_timeout_s=10.0, camera_timeout_s=10.0, **kw)
+        self.stop = threading.Event()
+        self.summary = None
+        self.error = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        try:
+            self.summary = run(self.opts, camera=self.source, target=FlatTarget(), stop=self.stop)
+        except BaseException as exc:  # surfaced by finish()
+            self.error = exc
+
+    def finish(self, ap=None):
+        self.source.finish()
+        deadline = time.monotonic() + 10.0
+        while self.thread.is_alive() and time.monotonic() < deadline:
+            if ap is not None:
+                ap.pump(0.02)  # the autopilot answers what the companion sends on its way out
+            else:
+                self.thread.join(0.02)
+        if ap is not None:
+            ap.pump(0.1)
+        assert not self.thread.is_alive()
+        if self.error:
+            raise self.error
+        return self.summary
+
+
+def test_px4_offboard_sequence_target_lost_hover_hold_and_reengage(scenario, tmp_path):
+    sc = scenario
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    comp = Companion(sc, port, tmp_path)
+    seen, _ = board_image(sc, True)
+    blank, intr = board_image(sc, False)
+    try:
+        ap.wait_companion()
+        for _ in range(40):
+            ap.step(comp.source, seen, intr)
+        for _ in range(70):
+            ap.step(comp.source, blank, intr)
+        for _ in range(40):
+            ap.step(comp.source, seen, intr)
+        summary = comp.finish(ap)
+    finally:
+        ap.close()
+    # one setpoint per frame, each stamped with its frame time, attitude + thrust (type_mask 7)
+    assert sorted(ap.setpoints) == [k * DT_MS for k in range(150)]
+    assert {m.type_mask for m in ap.setpoints.values()} == {7}
+    assert {(m.target_system, m.target_component) for m in ap.setpoints.values()} == {(1, 1)}
+    hover = sc.vehicle.mass * sc.vehicle.gravity / sc.vehicle.thrust_max
+    for k in range(25):  # streaming: level hover at the current yaw
+        m = ap.setpoints[k * DT_MS]
+        assert m.thrust == pytest.approx(hover, abs=1e-6) and list(m.q) == pytest.approx([1, 0, 0, 0], abs=1e-7)
+    # offboard requested once, at t = engage_after (frame 25): base mode custom|armed, OFFBOARD
+    reqs = ap.modes_requested()
+    assert reqs[0] == (25, 6, 0)
+    assert [m.param1 for k, m in ap.commands if k == 25] == [129.0]
+    assert [(m.target_system, m.target_component) for _, m in ap.commands] == [(1, 1)] * len(ap.commands)
+    states = [ap.ibvs[k * DT_MS]["state"] for k in range(150)]
+    assert states[24] == STATE["streaming"] and states[25] == STATE["engaging"]
+    assert states[26] == STATE["tracking"]   # the real ACK counted, the forwarded DENIED one did not
+    assert set(states[26:40]) == {STATE["tracking"]}
+    # tracking at the desired pose: zeta = zeta_d = [0, 0, 1, 0] within the pixel rounding
+    sig = ap.ibvs[30 * DT_MS]
+    assert (sig["zeta_x"], sig["zeta_y"], sig["zeta_z"], sig["zeta_psi"]) == pytest.approx((0, 0, 1, 0), abs=0.02)
+    assert sig["markers_seen"] == 4 and sig["proc_ms"] > 0
+    # markers gone at frame 40 (t = 0.8 s): last setpoint kept 0.3 s, then level hover, hold after 1.0 s
+    last = ap.setpoints[39 * DT_MS]
+    for k in range(40, 55):
+        kept = ap.setpoints[k * DT_MS]
+        assert list(kept.q) == pytest.approx(list(last.q)) and kept.thrust == pytest.approx(last.thrust)
+    assert states[55] == STATE["lost_hover"] and ap.setpoints[55 * DT_MS].thrust == pytest.approx(hover, abs=1e-6)
+    assert any(k == 55 and "target lost" in text for k, text in ap.statustexts)
+    assert reqs[1] == (90, 4, 3)             # AUTO.LOITER at 0.8 + 1.0 s
+    assert states[90] == STATE["lost_hold"]
+    # markers back at frame 110 with the vehicle in hold: stream 0.5 s, then offboard again
+    assert states[110] == STATE["streaming"]
+    assert reqs[2] == (135, 6, 0)
+    assert reqs[3:] == [(150, 4, 3)]         # a clean stop while commanding hands back in hold
+    assert states[-1] == STATE["tracking"]
+    assert summary.frames == 150 and summary.setpoints == 150
+    # the companion's own tlog holds both directions
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "companion.tlog"))
+    counts: dict[str, int] = {}
+    while (m := log.recv_match()) is not None:
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    assert counts["SET_ATTITUDE_TARGET"] == 150 and counts["ATTITUDE"] == 150
+    assert counts["DEBUG_FLOAT_ARRAY"] == 150 and counts["COMMAND_ACK"] == 2 * len(ap.commands)
+    assert (tmp_path / "companion.log").read_text().count("s: requesting offboard") == 2
+    assert (tmp_path / "scenario.toml").exists()
+
+
+def test_pilot_takeover_stops_commanding_but_keeps_answering_frames(scenario, tmp_path):
+    sc = scenario
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    comp = Companion(sc, port, tmp_path)
+    seen, intr = board_image(sc, True)
+    blank, _ = board_image(sc, False)
+    try:
+        ap.wait_companion()
+        for _ in range(35):
+            ap.step(comp.source, seen, intr)
+        ap.set_mode(PX4_POSCTL)          # the pilot flips the mode switch
+        for k in range(150):
+            ap.step(comp.source, seen if k % 50 < 30 else blank, intr)
+        ap.set_mode(PX4_HOLD)            # ... and parks it in hold: still the pilot's choice
+        for _ in range(60):
+            ap.step(comp.source, seen, intr)
+        comp.finish(ap)
+    finally:
+        ap.close()
+    assert len(ap.setpoints) == 245
+    states = [ap.ibvs[k * DT_MS]["state"] for k in range(245)]
+    assert states[34] == STATE["tracking"] and set(states[35:]) == {STATE["pilot"]}
+    assert [k for k, _ in ap.commands] == [25]         # the offboard request only, nothing after
+    assert any("pilot" in text for _, text in ap.statustexts)
+    hover = sc.vehicle.mass * sc.vehicle.gravity / sc.vehicle.thrust_max
+    assert all(ap.setpoints[k * DT_MS].thrust == pytest.approx(hover, abs=1e-6) for k in range(36, 245))
+
+
+def test_ardupilot_refuses_without_guid_options_bit3_and_engages_guided_nogps_with_it(scenario, tmp_path):
+    sc = scenario
+    seen, intr = board_image(sc, True)
+    # with bit 3 set: GUIDED_NOGPS at engage_after, LOITER when the run ends while commanding
+    for options, expect in ((0.0, []), (8.0, [(25, AP_GUIDED_NOGPS, 0), (40, AP_LOITER, 0)])):
+        port = free_udp_port()
+        ap = ScriptedAutopilot(port, "ardupilot", guid_options=options)
+        out = tmp_path / f"opt{int(options)}"
+        comp = Companion(sc, port, out)
+        try:
+            ap.wait_companion()
+            for _ in range(40):
+                ap.step(comp.source, seen, intr)
+            comp.finish(ap)
+        finally:
+            ap.close()
+        assert ap.param_requests[:1] == ["GUID_OPTIONS"]
+        assert ap.modes_requested() == expect
+        assert len(ap.setpoints) == 40       # lockstep is answered either way
+        states = {ap.ibvs[k * DT_MS]["state"] for k in range(40)}
+        if options == 0.0:
+            assert states == {STATE["aborted"]}
+            assert any("GUID_OPTIONS" in text for _, text in ap.statustexts)
+            assert "bit 3" in (out / "companion.log").read_text()
+        else:
+            assert ap.ibvs[39 * DT_MS]["state"] == STATE["tracking"]
+
+
+def test_restarted_companion_takes_over_again(scenario, tmp_path):
+    sc = scenario
+    seen, intr = board_image(sc, True)
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    try:
+        # first companion: engages, then dies without a goodbye (vehicle stays in OFFBOARD)
+        comp = Companion(sc, port, tmp_path / "a", hold_on_exit=False)
+        ap.wait_companion()
+        for _ in range(40):
+            ap.step(comp.source, seen, intr)
+        comp.finish(ap)
+        assert ap.mode == PX4_OFFBOARD and len(ap.modes_requested()) == 1
+        # second companion on the same port, mid-flight: sees OFFBOARD, takes over without a request
+        ap.companion_heartbeats = 0
+        comp = Companion(sc, port, tmp_path / "b")
+        ap.wait_companion()
+        k0 = ap.k
+        for _ in range(40):
+            ap.step(comp.source, seen, intr)
+        assert len(ap.modes_requested()) == 1
+        comp.finish(ap)                       # a clean stop while commanding hands back in hold
+        assert ap.ibvs[(k0 + 24) * DT_MS]["state"] == STATE["streaming"]
+        assert ap.ibvs[(k0 + 25) * DT_MS]["state"] == STATE["tracking"]
+        assert ap.ibvs[(k0 + 39) * DT_MS]["state"] == STATE["tracking"]
+        assert ap.modes_requested()[-1][1:] == (4, 3) and ap.mode == PX4_HOLD
+        # third companion: the vehicle is in hold -> stream, request offboard, track
+        ap.companion_heartbeats = 0
+        comp = Companion(sc, port, tmp_path / "c")
+        ap.wait_companion()
+        k0 = ap.k
+        for _ in range(40):
+            ap.step(comp.source, seen, intr)
+        comp.finish(ap)
+    finally:
+        ap.close()
+    reqs = ap.modes_requested()
+    assert reqs[-2] == (k0 + 25, 6, 0) and reqs[-1][1:] == (4, 3)
+    assert ap.ibvs[(k0 + 39) * DT_MS]["state"] == STATE["tracking"]
+
+
+def test_signed_link(scenario, tmp_path):
+    sc = scenario
+    key = bytes(range(32))
+    (tmp_path / "key").write_text(key.hex() + "\n")
+    from companion.offboard import load_signing_key
+
+    assert load_signing_key(tmp_path / "key") == key
+    seen, intr = board_image(sc, True)
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4", signing_key=key)
+    comp = Companion(sc, port, tmp_path, signing_key=key)
+    try:
+        ap.wait_companion()
+        for _ in range(30):
+            ap.step(comp.source, seen, intr)
+        comp.finish(ap)
+    finally:
+        ap.close()
+    assert len(ap.setpoints) == 30 and ap.unsigned == 0
+    assert all(m.get_signed() for m in ap.setpoints.values())
+    assert ap.modes_requested() == [(25, 6, 0), (30, 4, 3)]
+    assert math.isfinite(ap.ibvs[29 * DT_MS]["zeta_z"])
