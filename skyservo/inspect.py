@@ -252,24 +252,31 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _t(v: float) -> str:
+    return f"{v:9.3f}"
+
+
 def format_summary(s: dict) -> str:
     """The human-readable text of a :func:`summarize` result."""
     lines = [f"{s['file']}: {s['size_bytes']} bytes, {s['messages']} messages"]
     lines.append(f"  wall-clock duration {_fmt(s['wall_duration_s'])} s"
                  + (f", simulated {_fmt(s['sim_duration_s'])} s" if s["sim_duration_s"] is not None else ""))
     lines.append("Vehicles and components (HEARTBEAT):")
-    for v in s["vehicles"] or [{"source": "-", "type": "none seen", "autopilot": "-", "heartbeats": 0}]:
+    if not s["vehicles"]:
+        lines.append("  no HEARTBEAT in the log")
+    for v in s["vehicles"]:
         lines.append(f"  {v['source']:>8}  {v['type']:<20} autopilot {v['autopilot']:<16} {v['heartbeats']} heartbeats")
     lines.append("Mode and arming timeline:")
-    for e in s["timeline"] or [{"t_s": None, "source": "-", "mode": "no autopilot heartbeat", "armed": None,
-                                "events": []}]:
-        lines.append(f"  t+{_fmt(e['t_s']):>8} s  {e['source']:>6}  {e['mode']:<14} "
+    if not s["timeline"]:
+        lines.append("  no autopilot heartbeat")
+    for e in s["timeline"]:
+        lines.append(f"  t+{_t(e['t_s'])} s  {e['source']:>6}  {e['mode']:<14} "
                      f"{'ARMED' if e['armed'] else ('disarmed' if e['armed'] is False else ''):<8} "
                      f"{e.get('system_status', '')}  ({', '.join(e['events'])})")
     if s["sim_events"]:
         lines.append("Simulation events (plant truth, simulation time):")
         for e in s["sim_events"][:MAX_TEXT_EVENTS]:
-            lines.append(f"  t={_fmt(e['t_sim_s']):>8} s  {e['event']}")
+            lines.append(f"  t={_t(e['t_sim_s'])} s  {e['event']}")
         if len(s["sim_events"]) > MAX_TEXT_EVENTS:
             lines.append(f"  ... {len(s['sim_events']) - MAX_TEXT_EVENTS} more (see --json)")
     if s["companion_states"]:
@@ -279,12 +286,14 @@ def format_summary(s: dict) -> str:
                      + (f", ... {len(s['companion_states']) - len(shown)} more" if len(shown) < len(s["companion_states"])
                         else ""))
     lines.append("STATUSTEXT:")
-    for e in s["statustext"] or [{"t_s": None, "source": "-", "severity": "", "text": "none"}]:
-        lines.append(f"  t+{_fmt(e['t_s']):>8} s  {e['source']:>6}  {e['severity']:<9} {e['text']}")
+    if not s["statustext"]:
+        lines.append("  none")
+    for e in s["statustext"]:
+        lines.append(f"  t+{_t(e['t_s'])} s  {e['source']:>6}  {e['severity']:<9} {e['text']}")
     if s["commands"]:
         lines.append("Commands:")
         for c in s["commands"]:
-            lines.append(f"  t+{_fmt(c['t_s']):>8} s  {c['source']:>6}  {c['command']:<28} -> {c['result'] or 'no ack'}")
+            lines.append(f"  t+{_t(c['t_s'])} s  {c['source']:>6}  {c['command']:<28} -> {c['result'] or 'no ack'}")
     lines.append("Messages by type (count, rate Hz):")
     for k, v in s["message_counts"]["by_type"].items():
         lines.append(f"  {k:<28} {v['count']:>8}  {_fmt(v['rate_hz']):>8}")
