@@ -43,6 +43,9 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
            | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
            | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY)
+# Health additionally carries GEOFENCE ("not breached"), as ArduPilot reports it without a fence;
+# clients such as MAVProxy announce "fence breach" when that health bit is clear.
+HEALTH = SENSORS | M.MAV_SYS_STATUS_GEOFENCE
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
 
@@ -389,7 +392,7 @@ class MavlinkEndpoint:
             total = c.rx_messages + c.dropped
             drop_rate = int(round(10000 * c.dropped / total)) if total else 0
             u16 = lambda v: min(int(v), 65535)  # noqa: E731
-            return M.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 0, 16800, -1, 100,
+            return M.MAVLink_sys_status_message(SENSORS, SENSORS, HEALTH, 0, 16800, -1, 100,
                                                 drop_rate, u16(c.dropped), u16(c.rx_nonfinite),
                                                 u16(c.setpoints_rejected), u16(c.rx_signing),
                                                 u16(c.rx_unknown))

@@ -64,8 +64,9 @@ def test_heartbeat_per_personality(pers, autopilot, base, custom):
             assert hb.system_status == 4  # ACTIVE: armed, airborne
         assert custom == (50593792 if pers == "px4" else 5)
         st = _recv(h.gcs, "SYS_STATUS")
-        assert st.onboard_control_sensors_present == st.onboard_control_sensors_enabled \
-            == st.onboard_control_sensors_health != 0
+        assert st.onboard_control_sensors_present == st.onboard_control_sensors_enabled != 0
+        # healthy = present + GEOFENCE "not breached" (as ArduPilot; MAVProxy needs it)
+        assert st.onboard_control_sensors_health == st.onboard_control_sensors_present | M.MAV_SYS_STATUS_GEOFENCE
         ext = _recv(h.gcs, "EXTENDED_SYS_STATE")
         assert ext.landed_state == 2  # IN_AIR
 

@@ -211,3 +211,70 @@ def test_ardupilot_guided_timeout_levels_and_holds_altitude():
         assert abs(pos.vz) < 0.1
         # the altitude held is where the timeout caught it (drifts little before)
         assert pos.z == pytest.approx(z_cmd, abs=0.3)
+
+
+def _free_tcp_port() -> int:
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def test_frames_and_target_truth_on_zenoh_drive_the_lockstep():
+    """A companion that answers each *frame* (stamp from the zenoh header), as the real one."""
+    import queue
+
+    import zenoh
+
+    from autopilot.zenoh_io import peer_config
+    from flightcore import wire
+
+    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    sc = _scenario("camera.resolution=[320, 240]", "target.marker_size=0.2")
+    with PlantThread(sc, renderer="fast", zenoh_listen=endpoint) as h:
+        c = h.companion
+        frames: queue.Queue = queue.Queue()
+        targets: queue.Queue = queue.Queue()
+        with zenoh.open(peer_config(connect=endpoint)) as session:
+            session.declare_subscriber(wire.camera_key(), lambda s: frames.put(s.payload.to_bytes()))
+            session.declare_subscriber(wire.target_key(), lambda s: targets.put(s.payload.to_bytes()))
+            att_ms = set()
+            headers = []
+            q = quat_from_euler(0.0, 0.0, 0.0)
+            while len(headers) < 60:
+                try:
+                    payload = frames.get(timeout=10)
+                except queue.Empty:
+                    raise AssertionError("no frame within 10 s")
+                hdr, img = wire.unpack_frame(payload)
+                for _ in range(100):   # drain telemetry sent before the frame
+                    m = c.recv_match(type="ATTITUDE", blocking=False)
+                    if m is None:
+                        break
+                    att_ms.add(m.time_boot_ms)
+                headers.append((hdr, img))
+                send_setpoint(c, round(hdr.stamp_us / 1000), q, HOVER)
+            k = h.loop.plant.intrinsics()
+        hdr, img = headers[-1]
+        assert (hdr.width, hdr.height, hdr.encoding) == (320, 240, "mono8") and img.shape == (240, 320)
+        assert (hdr.fx, hdr.fy, hdr.cx, hdr.cy) == (k.fx, k.fy, k.cx, k.cy)
+        stamps = [x.stamp_us for x, _ in headers[5:]]
+        assert all(b - a == 20000 for a, b in zip(stamps, stamps[1:]))   # every frame, 50 Hz
+        assert [x.seq for x, _ in headers[5:]] == [s // 20000 for s in stamps]
+        # the attitude of a frame's stamp was sent before the frame
+        assert all(s // 1000 in att_ms for s in stamps[:-1])
+        # target truth: published before each frame, same stamp
+        got = {}
+        while not targets.empty():
+            st, vals = wire.unpack_target(targets.get())
+            got[st] = vals
+        tg0 = got[stamps[0]]
+        t0 = stamps[0] * 1e-6
+        assert tg0[0] == pytest.approx(0.3 * math.sin(0.1 * t0), abs=1e-9)   # x = ax sin(w t)
+        assert tg0[9] == pytest.approx(0.1 * t0, abs=1e-9)                  # yaw = yaw0 + r t
+        assert h.loop.lockstep_waits >= 1
+        assert 0.0 <= h.loop.setpoint_latency_ms < 1e4
+        assert len(h.loop.latencies_ms) >= 50
