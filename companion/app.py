@@ -315,6 +315,8 @@ class Companion:
         self.prev_stamp_us = frame.stamp_us
 
         att = self._attitude_at(t)
+        if att is None:
+            self.warn_once("no_att", "no ATTITUDE from the autopilot yet: hovering level, no features")
         roll, pitch, yaw = (att.roll, att.pitch, att.yaw) if att is not None else (0.0, 0.0, 0.0)
         psi_dot = euler_rates(roll, pitch, att.rollspeed, att.pitchspeed, att.yawspeed)[2] if att else 0.0
 
@@ -369,11 +371,20 @@ class Companion:
         if dec.reset_controller:
             self.outer_state = self._initial_outer(sc.outer)
         out = None
+        law_ok = False
         if dec.setpoint == "track" and motion is not None:
-            out, self.outer_state = outer_loop(feats.zeta, motion, self.outer_state, sc.outer, sc.vehicle,
-                                               roll, pitch, dt)
-            r_d, p_d, thrust, _limited = apply_safety_limits(out.roll_d, out.pitch_d, out.thrust,
-                                                             sc.companion, sc.vehicle)
+            try:
+                out, self.outer_state = outer_loop(feats.zeta, motion, self.outer_state, sc.outer, sc.vehicle,
+                                                   roll, pitch, dt)
+                r_d, p_d, thrust, _limited = apply_safety_limits(out.roll_d, out.pitch_d, out.thrust,
+                                                                 sc.companion, sc.vehicle)
+                law_ok = True
+            except (ValueError, FrameError) as exc:
+                # A law that cannot produce a finite command is an abort: hover now, hold next frame.
+                out = None
+                self.abort = f"outer loop failed at t={t:.3f} s: {exc}"
+                log.error("%s", self.abort)
+        if law_ok:
             sp = (r_d, p_d, out.yaw_d, thrust)
             self.last_kappa = (*motion.kappa, motion.kappa_psi)
         elif dec.setpoint == "keep" and self.last_sp is not None:
@@ -458,6 +469,19 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
     own_camera = camera is None
     comp: Companion | None = None
     try:
+        # The camera first: a missing one is an error within seconds, autopilot or not.
+        if camera is None:
+            needs_zenoh = opts.camera.startswith("zenoh:") or opts.scenario.outer.target_motion == "truth"
+            if needs_zenoh:
+                session = open_zenoh(connect=opts.zenoh_connect)
+            live = not (opts.camera.startswith("zenoh:") or opts.camera.startswith("file:"))
+            camera = open_camera(opts.camera, zenoh_connect=opts.zenoh_connect, session=session,
+                                 pace=opts.camera.startswith("file:"), latest_only=live)
+            log.info("camera %s open", camera.name)
+        if target is None and opts.scenario.outer.target_motion == "truth":
+            if session is None:
+                session = open_zenoh(connect=opts.zenoh_connect)
+            target = ZenohTargetFeed(session)
         client.open()
         client.wait_heartbeat(opts.heartbeat_timeout_s if opts.heartbeat_timeout_s > 0 else math.inf)
         log.info("autopilot: %s, armed %s, mode %s", client.personality, client.armed, client.mode()[1])
@@ -471,17 +495,6 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
                                        if value is not None else "companion: GUID_OPTIONS unreadable")
             else:
                 log.info("GUID_OPTIONS = %d: thrust is thrust (bit 3 set)", int(value))
-        if camera is None:
-            needs_zenoh = opts.camera.startswith("zenoh:") or opts.scenario.outer.target_motion == "truth"
-            if needs_zenoh:
-                session = open_zenoh(connect=opts.zenoh_connect)
-            camera = open_camera(opts.camera, zenoh_connect=opts.zenoh_connect, session=session,
-                                 pace=opts.camera.startswith("file:"))
-            log.info("camera %s open", camera.name)
-        if target is None and opts.scenario.outer.target_motion == "truth":
-            if session is None:
-                session = open_zenoh(connect=opts.zenoh_connect)
-            target = ZenohTargetFeed(session)
         comp = Companion(opts, client, camera, target, summary)
         comp.abort = abort
         t_first: float | None = None

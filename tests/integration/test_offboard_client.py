@@ -401,3 +401,75 @@ def test_signed_link(scenario, tmp_path):
     assert all(m.get_signed() for m in ap.setpoints.values())
     assert ap.modes_requested() == [(25, 6, 0), (30, 4, 3)]
     assert math.isfinite(ap.ibvs[29 * DT_MS]["zeta_z"])
+
+
+def test_dry_run_computes_and_reports_but_never_commands(scenario, tmp_path):
+    sc = scenario
+    seen, intr = board_image(sc, True)
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    comp = Companion(sc, port, tmp_path, dry_run=True)
+    try:
+        ap.wait_companion()
+        for _ in range(60):
+            ap.step(comp.source, seen, intr)
+        comp.finish(ap)
+    finally:
+        ap.close()
+    assert ap.commands == [] and len(ap.setpoints) == 60
+    assert {ap.ibvs[k * DT_MS]["state"] for k in range(25, 60)} == {STATE["dry_run"]}
+    assert all(math.isfinite(ap.ibvs[k * DT_MS]["sigma_z"]) for k in range(25, 60))
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 1000.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_link_loss_is_reported_and_a_failed_connection_is_reopened():
+    from companion.offboard import LinkConfig, OffboardClient
+
+    port = free_udp_port()
+    clock = FakeClock()
+    client = OffboardClient(LinkConfig(url=f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=3.0,
+                                       reopen_after_s=1.0), clock=clock).open()
+    ap = ScriptedAutopilot(port, "px4")
+    try:
+        def heartbeat_seen():
+            before = client.last_heartbeat_s
+            ap.heartbeat()
+            deadline = time.monotonic() + 2.0
+            while client.last_heartbeat_s == before and time.monotonic() < deadline:
+                client.poll()
+                time.sleep(0.005)
+            return client.last_heartbeat_s != before
+
+        assert heartbeat_seen()
+        v = client.view()
+        assert (v.connected, v.mode, v.mode_name, v.armed) == (True, "hold", "AUTO.LOITER", True)
+        clock.t += 3.5                                   # 3.5 s without a heartbeat
+        client.poll()
+        v = client.view()
+        assert (v.connected, v.mode) == (False, "unknown")
+        assert heartbeat_seen() and client.view().connected
+
+        def broken():
+            raise OSError("device unplugged")
+
+        client._conn.recv_msg = broken                   # the link fails under us
+        client.poll()
+        assert client._conn is None
+        client.poll()                                    # not yet: reopen_after_s of wall time
+        assert client._conn is None
+        clock.t += 1.0
+        client.poll()
+        assert client._conn is not None
+        ap.conn.close()                                  # a fresh autopilot socket finds the reopened port
+        ap = ScriptedAutopilot(port, "px4", mode=PX4_OFFBOARD)
+        assert heartbeat_seen() and client.view().mode == "offboard"
+    finally:
+        client.close()
+        ap.close()
