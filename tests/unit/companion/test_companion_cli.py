@@ -1,0 +1,52 @@
+"""`skyservo companion` flags -> options: defaults, scenario overrides, bad files named."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from companion.app import add_arguments, nominal_intrinsics, options_from_args
+from flightcore import wire
+from flightcore.errors import ConfigError
+
+
+def parse(*argv):
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return options_from_args(p.parse_args(list(argv)))
+
+
+def test_defaults_match_the_wire_contract(paper):
+    o = parse()
+    assert o.mavlink == "udpin:0.0.0.0:14540" and o.camera == f"zenoh:{wire.camera_key()}"
+    assert o.zenoh_connect == "tcp/127.0.0.1:7447" and o.autopilot == "auto"
+    assert not (o.arm or o.dry_run) and o.signing_key is None and o.duration_s is None
+    assert o.scenario == paper
+
+
+def test_flags_fold_into_the_scenario(tmp_path):
+    o = parse("--target-motion", "estimate", "--set", "companion.lost_hold=5", "--duration", "12.5",
+              "--dry-run", "--autopilot", "ardupilot")
+    assert o.scenario.outer.target_motion == "estimate" and o.scenario.companion.lost_hold == 5.0
+    assert o.duration_s == 12.5 and o.dry_run and o.autopilot == "ardupilot"
+
+
+def test_bad_inputs_are_config_errors_naming_them(tmp_path):
+    (tmp_path / "cal.json").write_text('{"camera_matrix": [[1, 0], [0, 1]]}')
+    with pytest.raises(ConfigError, match="cal.json"):
+        parse("--calibration", str(tmp_path / "cal.json"))
+    with pytest.raises(ConfigError, match="companion.lost_keeps"):
+        parse("--set", "companion.lost_keeps=1")
+    with pytest.raises(ConfigError, match="--duration"):
+        parse("--duration", "-1")
+    with pytest.raises(ConfigError, match="key.txt"):
+        (tmp_path / "key.txt").write_text("00")
+        parse("--signing-key", str(tmp_path / "key.txt"))
+
+
+def test_nominal_intrinsics_of_the_paper_camera(paper):
+    fx, fy, cx, cy = nominal_intrinsics(paper)
+    # f = 3.04 mm on a 3.68 x 2.76 mm sensor at 640 x 480: 528.7 px both ways
+    assert fx == pytest.approx(0.00304 * 640 / 0.00368) == pytest.approx(528.6957, abs=1e-4)
+    assert fy == pytest.approx(fx) and (cx, cy) == (320.0, 240.0)
