@@ -62,9 +62,9 @@ def _gains(axis: str, key: str) -> tuple[ParamSpec, ...]:
         ParamSpec(f"ATT_{letter}_LAM2", ("inner", axis, "lambda2"), 0.0, 100.0, "s^(chi/xi)",
                   f"inner {axis} NSFT lambda2 (Eq. (34))", lo_open=True),
         ParamSpec(f"ATT_{letter}_ALPHA", ("inner", axis, "alpha"), 0.0, 1e4, "-",
-                  f"inner {axis} adaptive-gain alpha (Eq. (40)/(41))", lo_open=True),
+                  f"inner {axis} adaptive law alpha (Eq. (28) printed or (49) proof)", lo_open=True),
         ParamSpec(f"ATT_{letter}_BETA", ("inner", axis, "beta"), 0.0, 1e4, "-",
-                  f"inner {axis} adaptive-gain beta (Eq. (40)/(41))", lo_open=True),
+                  f"inner {axis} adaptive law beta (Eq. (28) printed or (49) proof)", lo_open=True),
     )
 
 

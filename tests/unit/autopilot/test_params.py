@@ -79,3 +79,19 @@ def test_every_range_contains_the_paper_value(paper):
     for spec in COMMON_PARAMS + ARDUPILOT_PARAMS:
         t = ParamTable.for_scenario(paper, "ardupilot")
         assert spec.check(t.value(t.index(spec.name))) is None, spec.name
+
+
+def test_docs_wire_lists_every_parameter_and_truth_field(paper):
+    from pathlib import Path
+
+    from flightcore import wire
+
+    text = (Path(__file__).resolve().parents[3] / "docs" / "wire.md").read_text()
+    t = ParamTable.for_scenario(paper, "ardupilot")
+    for i, spec in enumerate(t.specs):
+        row = f"| {i} | `{spec.name}` | `{'.'.join(spec.path)}` | {t.value(i):g} |"
+        assert row in text, row
+    for layout in (wire.TRUTH, wire.IBVS):
+        for i, (name, unit) in enumerate(layout.fields):
+            assert f"| {i} | `{name}` | {unit} |" in text, (layout.name, name)
+    assert f"`param_count` = {len(param_specs('px4'))} (PX4) / {len(param_specs('ardupilot'))} (ArduPilot)" in text
