@@ -214,6 +214,7 @@ class OffboardClient:
         self.sent = 0
         self.received = 0
         self._backlog: list[Any] = []  # vehicle messages drained by the blocking helpers
+        self._statustext_id = 0
 
     # -- lifecycle --------------------------------------------------------------------------
 
@@ -312,9 +313,20 @@ class OffboardClient:
                                                     layout.pack(values)))
 
     def send_statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT; texts over 50 characters go out as MAVLink 2 chunks (shared id, chunk_seq 0, 1, ...)."""
         mav = self._mav
-        if mav is not None:
-            self._send(mav.statustext_encode(int(severity), text[:50].encode("ascii", "replace")))
+        if mav is None:
+            return
+        raw = text.encode("ascii", "replace")
+        if len(raw) <= 50:
+            self._send(mav.statustext_encode(int(severity), raw))
+            return
+        self._statustext_id = self._statustext_id % 65535 + 1
+        chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")  # a chunk shorter than 50 characters ends the text
+        for seq, chunk in enumerate(chunks):
+            self._send(mav.statustext_encode(int(severity), chunk, self._statustext_id, seq))
 
     def request_mode(self, which: str) -> None:
         """DO_SET_MODE to "offboard" (OFFBOARD / GUIDED_NOGPS) or "hold" (AUTO.LOITER / LOITER)."""

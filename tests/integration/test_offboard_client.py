@@ -114,7 +114,10 @@ class ScriptedAutopilot:
         elif t == "DEBUG_FLOAT_ARRAY" and m.array_id == wire.IBVS.array_id:
             self.ibvs[m.time_usec // 1000] = wire.IBVS.unpack(list(m.data))
         elif t == "STATUSTEXT":
-            self.statustexts.append((self.k, m.text))
+            if m.id and m.chunk_seq > 0 and self.statustexts:   # MAVLink 2 chunk: append to its text
+                self.statustexts[-1] = (self.statustexts[-1][0], self.statustexts[-1][1] + m.text)
+            else:
+                self.statustexts.append((self.k, m.text))
         elif t == "PARAM_REQUEST_READ":
             name = m.param_id
             self.param_requests.append(name)
@@ -305,7 +308,8 @@ def test_pilot_takeover_stops_commanding_but_keeps_answering_frames(scenario, tm
     states = [ap.ibvs[k * DT_MS]["state"] for k in range(245)]
     assert states[34] == STATE["tracking"] and set(states[35:]) == {STATE["pilot"]}
     assert [k for k, _ in ap.commands] == [25]         # the offboard request only, nothing after
-    assert any("pilot" in text for _, text in ap.statustexts)
+    assert [text for _, text in ap.statustexts if "pilot" in text] == [
+        "mode changed to POSCTL by pilot/GCS: companion stops commanding"]   # 62 characters: 2 chunks
     hover = sc.vehicle.mass * sc.vehicle.gravity / sc.vehicle.thrust_max
     assert all(ap.setpoints[k * DT_MS].thrust == pytest.approx(hover, abs=1e-6) for k in range(36, 245))
 
