@@ -447,10 +447,13 @@ class OffboardClient:
             self.personality = learned
         elif learned is not None and learned != self.cfg.autopilot and self.heartbeat is None:
             log.warning("--autopilot %s forced, but the heartbeat says %s", self.cfg.autopilot, learned)
-        if self.heartbeat is None or self._link_lost_logged:
+        first = self.heartbeat is None or self._link_lost_logged
+        if first:
             log.info("autopilot heartbeat from %d/%d", msg.get_srcSystem(), msg.get_srcComponent())
         self._link_lost_logged = False
         self.heartbeat = msg
+        if first:
+            self.send_heartbeat()  # udpin now knows where the autopilot is: introduce ourselves at once
         self.last_heartbeat_s = self._clock()
         self._mode = classify_mode(self.personality or "px4", msg.custom_mode)
         self._assumed_mode = None
