@@ -477,3 +477,22 @@ def test_link_loss_is_reported_and_a_failed_connection_is_reopened():
     finally:
         client.close()
         ap.close()
+
+
+def test_arm_flag_arms_a_disarmed_vehicle_before_requesting_offboard(scenario, tmp_path):
+    sc = scenario
+    seen, intr = board_image(sc, True)
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4", armed=False)
+    comp = Companion(sc, port, tmp_path, arm=True)
+    try:
+        ap.wait_companion()
+        for _ in range(40):
+            ap.step(comp.source, seen, intr)
+        comp.finish(ap)
+    finally:
+        ap.close()
+    cmds = [(k, m.command, m.param1) for k, m in ap.commands]
+    # frame 25: arm (400, param1 = 1); the ACK + armed heartbeat arrive before frame 26: offboard
+    assert cmds[:2] == [(25, 400, 1.0), (26, 176, 129.0)]
+    assert ap.armed and ap.ibvs[39 * DT_MS]["state"] == STATE["tracking"]
