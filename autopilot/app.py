@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import signal
 import threading
 import time
@@ -275,6 +276,19 @@ class PlantLoop:
         return PlantResult(code, reason, t, self.frames, dict(vars(c)), self.lockstep_timeouts)
 
 
+def _write_if_changed(path: Path, text: str) -> None:
+    """Write atomically, and not at all when the file already says the same (``skyservo run``
+    writes scenario.toml first and the companion may be reading it)."""
+    try:
+        if path.read_text() == text:
+            return
+    except OSError:
+        pass
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event | None = None,
               plant_factory=_default_plant_factory, ready: Callable[[PlantLoop], None] | None = None
               ) -> PlantResult:
@@ -294,7 +308,7 @@ def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event |
     if opts.out is not None:
         out = Path(opts.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "scenario.toml").write_text(dump_scenario(scenario))
+        _write_if_changed(out / "scenario.toml", dump_scenario(scenario))
         tlog = TlogWriter(out / "flight.tlog")
     renderer = opts.renderer
     plant = plant_factory(scenario, renderer)

@@ -177,18 +177,37 @@ class UdpLink:
             raise ValueError(f"--{name} {url!r}: only udpout: and udpin: links are supported")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
+        self._target = (host, port)
+        self._resolved_at = -math.inf
         if kind == "udpout":
-            self.sock.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
-            self.dest: tuple[str, int] | None = (host, port)
+            local = "127.0.0.1" if host in ("127.0.0.1", "localhost") else "0.0.0.0"
+            self.sock.bind((local, 0))
+            self.dest: tuple[str, int] | None = None
+            self._resolve()
         else:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self.sock.bind((host, port))
             self.dest = None
+            self._target = None
         self.send_errors = 0
+
+    def _resolve(self) -> None:
+        """Resolve the udpout host once (retried at most once a second while it fails, e.g. a
+        docker-compose service name that is not up yet)."""
+        now = time.monotonic()
+        if self._target is None or now - self._resolved_at < 1.0:
+            return
+        self._resolved_at = now
+        try:
+            self.dest = (socket.gethostbyname(self._target[0]), self._target[1])
+        except OSError as exc:
+            log.warning("--%s %s: cannot resolve %s yet (%s)", self.name, self.url, self._target[0], exc)
 
     def send(self, buf: bytes) -> None:
         if self.dest is None:
-            return
+            self._resolve()
+            if self.dest is None:
+                return
         try:
             self.sock.sendto(buf, self.dest)
         except OSError:  # peer not listening (ICMP refused) or buffer full: UDP semantics
@@ -204,6 +223,7 @@ class UdpLink:
             except OSError:  # ICMP port unreachable from an earlier send
                 continue
             self.dest = addr
+            self._target = None   # answer whoever replies from now on
             out.append(data)
         return out
 
@@ -310,6 +330,7 @@ class MavlinkEndpoint:
         self._last_keepalive_sim = -math.inf
         self._said: set[str] = set()
         self._statustext_id = 0
+        self._truth_cache: tuple[float, tuple[dict, tuple]] | None = None
         self._last_text: dict[str, float] = {}
         self.statustext_suppressed = 0
         self._t = 0.0
@@ -421,7 +442,9 @@ class MavlinkEndpoint:
 
     def _send_by_id(self, msg_id: int, snap: VehicleSnapshot, codec: _LinkCodec | None = None) -> bool:
         if msg_id == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY or msg_id == M.MAVLINK_MSG_ID_WIND_COV:
-            values, wind_total = self._truth()
+            if self._truth_cache is None or self._truth_cache[0] != snap.state.t:
+                self._truth_cache = (snap.state.t, self._truth())
+            values, wind_total = self._truth_cache[1]
             t_us = int(round(snap.state.t * 1e6))
             if msg_id == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
                 msg = M.MAVLink_debug_float_array_message(t_us, wire.TRUTH.name.encode(), wire.TRUTH.array_id,

@@ -64,6 +64,9 @@ def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
         targets = []
         queue: list[tuple[float, int]] = []   # (wall time to answer, stamp)
         violations = []
+        # warm-up: a few immediate answers re-establish the stream after the engage exchange
+        now = _recv(c, "ATTITUDE").time_boot_ms
+        echo_companion(c, now + 200, quat_from_euler(0.0, 0.0, 0.0), HOVER)
         first = None
         timeouts0, waits0 = h.loop.lockstep_timeouts, h.loop.lockstep_waits
         while len(yaw_of) < 30:
@@ -79,7 +82,7 @@ def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
                 targets.append(m)
             if m.get_type() != "ATTITUDE":
                 continue
-            first = m.time_boot_ms if first is None else first
+            first = m.time_boot_ms + 20 if first is None else first   # its predecessor was answered
             if m.time_boot_ms - 40 >= first and m.time_boot_ms - 40 not in yaw_of:
                 violations.append(m.time_boot_ms)
             delay = 0.15 if (m.time_boot_ms // 20) % 5 == 4 else 0.0
