@@ -237,6 +237,7 @@ class PlantLoop:
         """Lockstep wait before stepping past t (DESIGN §4); False if stopped meanwhile."""
         wait_start = None
         last_republish = self.clock()
+        matched = self.publisher.matching if self.publisher is not None else False
         while True:
             now = self.clock()
             d = ls.decide(self.cfg, awaited_ms=awaited, latest_stamp_ms=self.latest_stamp_ms,
@@ -251,9 +252,12 @@ class PlantLoop:
             if d is ls.Decision.WAIT and wait_start is None:
                 wait_start = now
                 self.lockstep_waits += 1
-            if d is ls.Decision.HOLD and now - last_republish >= HOLD_REPUBLISH_S:
-                self.publish_frame(t, k)  # a companion that joined late gets frame 0 again
-                last_republish = now
+            if d is ls.Decision.HOLD and self.publisher is not None:
+                matching = self.publisher.matching
+                if (matching and not matched) or now - last_republish >= HOLD_REPUBLISH_S:
+                    self.publish_frame(t, k)  # a companion that just subscribed gets frame 0 now
+                    last_republish = now
+                matched = matching
             self.poll(0.002)
             self.endpoint.keepalive(self.core.snapshot())
 
