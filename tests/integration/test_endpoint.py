@@ -268,3 +268,20 @@ def test_tlog_holds_both_directions_in_order(tmp_path):
     assert len(sp_stamps) >= 20 and kinds[("SET_ATTITUDE_TARGET", 191)] == len(sp_stamps)
     # each broadcast message is logged once although it went out on two links
     assert kinds[("ATTITUDE", 1)] == kinds[("LOCAL_POSITION_NED", 1)]
+
+
+def test_land_descends_and_disarms_on_touchdown():
+    with PlantThread(_scenario("initial.position=[0.1, 0.0, -1.0]")) as h:
+        g = h.gcs
+        _recv(g, "HEARTBEAT")
+        assert _command(g, 21).result == M.MAV_RESULT_ACCEPTED              # MAV_CMD_NAV_LAND
+        hb = _recv(g, "HEARTBEAT", lambda m: m.custom_mode == 4 << 16 | 6 << 24)
+        assert hb.base_mode & 128
+        assert _recv(g, "EXTENDED_SYS_STATE").landed_state == 4               # LANDING
+        assert _recv(g, "STATUSTEXT", lambda m: "disarmed" in m.text) is not None
+        hb = _recv(g, "HEARTBEAT", lambda m: not m.base_mode & 128)
+        assert hb.system_status == 3                                           # STANDBY
+        assert _recv(g, "EXTENDED_SYS_STATE").landed_state == 1               # ON_GROUND
+        pos = _recv(g, "LOCAL_POSITION_NED")
+        assert pos.x == pytest.approx(0.1, abs=0.05) and abs(pos.vz) < 0.05
+        assert not h.loop.plant.crashed
