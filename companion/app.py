@@ -200,6 +200,9 @@ class Companion:
         self.engage = eng.initial_state()
         self.outer_state = self._initial_outer(self.sc.outer)
         self.estimator = self._new_estimator()
+        # The feature acceleration the last outer-loop output imposes (zeta'' = -e''), fed to the
+        # estimator as its model input; without it the estimate lags and the loop diverges.
+        self.zeta_ddot_model = None
         self.prev_psi: float | None = None
         self.prev_stamp_us: int | None = None
         self.last_sp: tuple[float, float, float, float] | None = None
@@ -343,7 +346,8 @@ class Companion:
             self.prev_psi = feats.zeta[3]
             if sc.outer.target_motion == "estimate":
                 self.estimator, motion = estimator_step(self.estimator, feats.zeta, psi_dot, t,
-                                                        sc.companion.estimator_bandwidth, z_d=sc.outer.z_d, psi=yaw)
+                                                        sc.companion.estimator_bandwidth, z_d=sc.outer.z_d, psi=yaw,
+                                                        zeta_ddot_model=self.zeta_ddot_model)
             elif self.target is None:
                 self.warn_once("truth", "target_motion = truth but no target truth feed: not tracking")
             else:
@@ -372,10 +376,12 @@ class Companion:
             self.outer_state = self._initial_outer(sc.outer)
         out = None
         law_ok = False
+        self.zeta_ddot_model = None  # used above for this frame; set again only by a law output
         if dec.setpoint == "track" and motion is not None:
             try:
                 out, self.outer_state = outer_loop(feats.zeta, motion, self.outer_state, sc.outer, sc.vehicle,
                                                    roll, pitch, dt)
+                self.zeta_ddot_model = tuple(-x for x in out.e_ddot_cmd)
                 r_d, p_d, thrust, _limited = apply_safety_limits(out.roll_d, out.pitch_d, out.thrust,
                                                                  sc.companion, sc.vehicle)
                 law_ok = True
