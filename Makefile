@@ -15,13 +15,16 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-# A real MAVLink client (MAVProxy) lives in its own venv: it pulls the GUI OpenCV, which
-# would clash with opencv-python-headless in .venv.
+# A real MAVLink client (MAVProxy) lives in its own venv: its full dependency set pulls the
+# GUI OpenCV (clashing with opencv-python-headless in .venv), matplotlib and vtk (1.3 GB).
+# Headless use needs only MAVProxy, pymavlink and pyserial; its GUI modules then fail to
+# load with a warning, which the headless real-client test does not use.
 MAVPROXY_VENV := .venv-mavproxy
 $(MAVPROXY_VENV)/.installed:
 	test -x $(MAVPROXY_VENV)/bin/python || $(PYTHON) -m venv $(MAVPROXY_VENV)
 	$(MAVPROXY_VENV)/bin/pip install --quiet --upgrade pip
-	$(MAVPROXY_VENV)/bin/pip install --quiet mavproxy
+	$(MAVPROXY_VENV)/bin/pip install --quiet pyserial
+	$(MAVPROXY_VENV)/bin/pip install --quiet --no-deps mavproxy pymavlink
 	touch $@
 mavproxy-venv: $(MAVPROXY_VENV)/.installed
 
