@@ -77,6 +77,7 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
     seq_lost: Counter = Counter()
     seq_dup: Counter = Counter()
     sys_status: dict[str, dict] = {}
+    arrays: dict[tuple[str, int], Counter] = defaultdict(Counter)
 
     for rec in records:
         collector.add(rec)
@@ -98,7 +99,9 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
             elif gap < 128:          # a larger jump is a reordering or a restart, not a loss
                 seq_lost[src] += gap
         seq_last[src] = seq
-        if mtype == "HEARTBEAT":
+        if mtype == "DEBUG_FLOAT_ARRAY":
+            arrays[(_text(msg.name), int(msg.array_id))][src] += 1
+        elif mtype == "HEARTBEAT":
             v = vehicles.setdefault(src, {"source": src, "type": modes.vehicle_type_name(msg.type),
                                           "autopilot": modes.autopilot_name(msg.autopilot), "heartbeats": 0,
                                           "is_autopilot": modes.is_autopilot_heartbeat(msg.autopilot, msg.type)})
@@ -159,6 +162,11 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
     span = (t1 - t0) if t0 is not None else 0.0
     rate = (lambda n: n / span) if span > 0 else (lambda n: None)
     series = collector.result()
+    sim_span = float(series.truth.t[-1] - series.truth.t[0]) if series.truth is not None else None
+    sim_rate = (lambda n: n / sim_span) if sim_span else (lambda n: None)
+    to_sim = wall_to_sim(series)
+    for entry in (*timeline, *statustext, *commands):
+        entry["t_sim_s"] = to_sim(t0 + entry["t_s"])
     windows = resolve_windows(series, scenario)
     stats = stats_of()
     return {
@@ -168,7 +176,7 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
         "messages": n_messages,
         "wall_start_s": t0,
         "wall_duration_s": span if t0 is not None else None,
-        "sim_duration_s": (float(series.truth.t[-1] - series.truth.t[0]) if series.truth is not None else None),
+        "sim_duration_s": sim_span,
         "vehicles": list(vehicles.values()),
         "sim_events": _sim_events(series),
         "companion_states": _companion_states(series),
@@ -176,9 +184,14 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
         "statustext": statustext,
         "commands": commands,
         "message_counts": {
-            "by_type": {k: {"count": n, "rate_hz": rate(n)} for k, n in sorted(by_type.items())},
+            "by_type": {k: {"count": n, "rate_hz": rate(n), "rate_sim_hz": sim_rate(n)}
+                        for k, n in sorted(by_type.items())},
             "by_source": {s: {"count": sum(c.values()), "rate_hz": rate(sum(c.values())),
-                              "types": dict(sorted(c.items()))} for s, c in sorted(by_source.items())},
+                              "rate_sim_hz": sim_rate(sum(c.values())), "types": dict(sorted(c.items()))}
+                          for s, c in sorted(by_source.items())},
+            "debug_float_arrays": [{"name": name, "array_id": aid, "count": sum(c.values()),
+                                    "rate_sim_hz": sim_rate(sum(c.values())), "sources": dict(sorted(c.items()))}
+                                   for (name, aid), c in sorted(arrays.items(), key=lambda kv: kv[0][1])],
         },
         "link": {
             "signed_frames": stats.signed_frames,
@@ -193,6 +206,30 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
         "metrics": compute_metrics(series, scenario),
         "metrics_basis": windows.as_dict(),
     }
+
+
+WALL_TO_SIM_MARGIN_S = 1.0   # how far outside the truth's wall-clock span a time is still mapped
+
+
+def wall_to_sim(series: LogSeries) -> Callable[[float], float | None]:
+    """Map a tlog wall time [s since epoch] to simulation time [s] through the truth samples.
+
+    Piecewise linear between the (wall, sim) pairs of the plant's truth (so a lockstep or
+    paused plant maps correctly); times more than :data:`WALL_TO_SIM_MARGIN_S` outside the
+    truth's wall span, and every time in a log without truth, map to None.
+    """
+    truth = series.truth
+    if truth is None or truth.wall is None or len(truth) == 0:
+        return lambda wall: None
+    wall = np.maximum.accumulate(truth.wall)       # a wall clock stepping back must not fold the map
+    sim = truth.t
+
+    def to_sim(w: float) -> float | None:
+        if not wall[0] - WALL_TO_SIM_MARGIN_S <= w <= wall[-1] + WALL_TO_SIM_MARGIN_S:
+            return None
+        return float(np.interp(w, wall, sim))
+
+    return to_sim
 
 
 def _transitions(t: np.ndarray, flag: np.ndarray) -> list[tuple[float, bool]]:
@@ -256,6 +293,12 @@ def _t(v: float) -> str:
     return f"{v:9.3f}"
 
 
+def _when(e: dict) -> str:
+    """'t+  WALL s' from the log start, and the simulation time when the log holds truth."""
+    sim = e.get("t_sim_s")
+    return f"t+{_t(e['t_s'])} s" + (f" (sim {_t(sim)} s)" if sim is not None else "")
+
+
 def format_summary(s: dict) -> str:
     """The human-readable text of a :func:`summarize` result."""
     lines = [f"{s['file']}: {s['size_bytes']} bytes, {s['messages']} messages"]
@@ -270,7 +313,7 @@ def format_summary(s: dict) -> str:
     if not s["timeline"]:
         lines.append("  no autopilot heartbeat")
     for e in s["timeline"]:
-        lines.append(f"  t+{_t(e['t_s'])} s  {e['source']:>6}  {e['mode']:<14} "
+        lines.append(f"  {_when(e)}  {e['source']:>6}  {e['mode']:<14} "
                      f"{'ARMED' if e['armed'] else ('disarmed' if e['armed'] is False else ''):<8} "
                      f"{e.get('system_status', '')}  ({', '.join(e['events'])})")
     if s["sim_events"]:
@@ -289,17 +332,23 @@ def format_summary(s: dict) -> str:
     if not s["statustext"]:
         lines.append("  none")
     for e in s["statustext"]:
-        lines.append(f"  t+{_t(e['t_s'])} s  {e['source']:>6}  {e['severity']:<9} {e['text']}")
+        lines.append(f"  {_when(e)}  {e['source']:>6}  {e['severity']:<9} {e['text']}")
     if s["commands"]:
         lines.append("Commands:")
         for c in s["commands"]:
-            lines.append(f"  t+{_t(c['t_s'])} s  {c['source']:>6}  {c['command']:<28} -> {c['result'] or 'no ack'}")
-    lines.append("Messages by type (count, rate Hz):")
-    for k, v in s["message_counts"]["by_type"].items():
-        lines.append(f"  {k:<28} {v['count']:>8}  {_fmt(v['rate_hz']):>8}")
-    lines.append("Messages by source sysid/compid (count, rate Hz):")
-    for k, v in s["message_counts"]["by_source"].items():
-        lines.append(f"  {k:<10} {v['count']:>8}  {_fmt(v['rate_hz']):>8}")
+            lines.append(f"  {_when(c)}  {c['source']:>6}  {c['command']:<28} -> {c['result'] or 'no ack'}")
+    mc = s["message_counts"]
+    sim = s["sim_duration_s"] is not None
+    rates = "count, Hz per wall-clock s" + (", Hz per simulated s" if sim else "")
+    lines.append(f"Messages by type ({rates}):")
+    for k, v in mc["by_type"].items():
+        lines.append(f"  {k:<28} {v['count']:>8}  {_fmt(v['rate_hz']):>8}" + (f"  {_fmt(v['rate_sim_hz']):>8}" if sim else ""))
+    for a in mc["debug_float_arrays"]:
+        srcs = ", ".join(f"{src} {n}" for src, n in a["sources"].items())
+        lines.append(f"    {a['name'] or '(no name)'} (array_id {a['array_id']}): {a['count']} from {srcs}")
+    lines.append(f"Messages by source sysid/compid ({rates}):")
+    for k, v in mc["by_source"].items():
+        lines.append(f"  {k:<10} {v['count']:>8}  {_fmt(v['rate_hz']):>8}" + (f"  {_fmt(v['rate_sim_hz']):>8}" if sim else ""))
     link = s["link"]
     lines.append(f"Link: {link['signed_frames']} signed frames, {link['mavlink1_frames']} MAVLink 1 frames, "
                  f"unknown ids {link['unknown_message_ids'] or 'none'}")

@@ -220,6 +220,8 @@ def _with_truth(truth: Table, win: Windows, out: dict, why: dict) -> None:
             continue
         sel = (t >= lo) & ((t <= hi) if closed else (t < hi))
         span = f"[{lo:g}, {hi:g}{']' if closed else ')'} s"
+        if lo > t[-1]:
+            span = f"the {name} window (the log ends at {t[-1]:g} s, the window starts at {lo:g} s)"
         e = xy[sel]
         e = e[np.isfinite(e)]
         if e.size:

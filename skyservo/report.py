@@ -50,6 +50,23 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _unwrap(a: np.ndarray) -> np.ndarray:
+    """Angles [rad] made continuous across ±π over the finite samples (NaN gaps stay NaN)."""
+    out = np.array(a, dtype=float)
+    ok = np.isfinite(out)
+    out[ok] = np.unwrap(out[ok])
+    return out
+
+
+def _break_jumps(x: np.ndarray, y: np.ndarray, jump: float = math.pi) -> tuple[np.ndarray, np.ndarray]:
+    """Insert a NaN point where consecutive y differ by more than ``jump`` (no line across a wrap)."""
+    at = np.flatnonzero(np.abs(np.diff(y)) > jump) + 1
+    if not at.size:
+        return x, y
+    return (np.insert(np.asarray(x, float), at, 0.5 * (x[at - 1] + x[at])),
+            np.insert(np.asarray(y, float), at, np.nan))
+
+
 def _color(i: int) -> str:
     return _COLORS[i % len(_COLORS)]
 
@@ -66,14 +83,37 @@ def _plot(ax, x: np.ndarray, y: np.ndarray, gid: str, label: str, **kw) -> None:
     line.set_gid(gid)
 
 
+def _data_span(ax) -> tuple[float, float] | None:
+    """(min, max) time of the samples drawn on ``ax`` with a finite value, or None."""
+    lo, hi = math.inf, -math.inf
+    for line in ax.get_lines():
+        x, y = (np.asarray(v, float) for v in line.get_data())
+        ok = np.isfinite(x) & np.isfinite(y)
+        if ok.any():
+            lo, hi = min(lo, float(x[ok].min())), max(hi, float(x[ok].max()))
+    return (lo, hi) if lo <= hi else None
+
+
 def _shade(axes: Sequence, runs: Sequence[RunData], shaded_runs: Sequence[RunData]) -> None:
-    """Shade each distinct wind window of the runs plotted in simulation time."""
+    """Shade each distinct wind window of the runs plotted in simulation time.
+
+    The patch covers the part of the window inside the plotted data (a 15 s log is not
+    stretched to a 20-60 s window); its gid names the whole window ``wind:<start>:<end>``.
+    """
     spans = sorted({(r.windows.wind_start, r.windows.wind_end) for r in shaded_runs
                     if r.windows is not None and r.windows.wind_start is not None})
+    labelled = False
     for ax in axes:
-        for k, (lo, hi) in enumerate(spans):
-            patch = ax.axvspan(lo, hi, color="0.85", alpha=0.5, zorder=0,
-                               label="wind window" if k == 0 and ax is axes[0] else None)
+        data = _data_span(ax)
+        if data is None:
+            continue
+        for lo, hi in spans:
+            a, b = max(lo, data[0]), min(hi, data[1])
+            if a >= b:
+                continue
+            patch = ax.axvspan(a, b, color="0.85", alpha=0.5, zorder=0,
+                               label=None if labelled else "wind window")
+            labelled = True
             patch.set_gid(f"wind:{lo}:{hi}")
 
 
@@ -166,7 +206,11 @@ def fig_path3d(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
 
 
 def fig_poi(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
-    """Fig. 4b: the four POI tracks (u_i, n_i) in the virtual image plane [m]; start o, end x."""
+    """Fig. 4b: the four POI tracks in the virtual image plane [m]; start o, end x.
+
+    Drawn as the image is seen: n_i (to the right) across, u_i (along the heading) up, so
+    "below the centre" is u < 0 as in the paper's reading of its Fig. 4b.
+    """
     have = [r for r in runs if r.series.ibvs is not None and r.series.ibvs.has("u1")]
     skipped = [f"{r.label}: POI tracks (needs the companion's IBVS DEBUG_FLOAT_ARRAY)" for r in runs if r not in have]
     if not have:
@@ -184,14 +228,16 @@ def fig_poi(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
             u, n = u[ok], n[ok]
             if not u.size:
                 continue
-            _plot(ax, u, n, f"{r.label}:poi{p}", f"{r.label}: POI {p}" if p == 1 else None,
+            _plot(ax, n, u, f"{r.label}:poi{p}", f"{r.label}: POIs 1-4" if p == 1 else None,
                   color=_color(i), alpha=0.4 + 0.15 * p)
-            _plot(ax, u[:1], n[:1], f"{r.label}:poi{p}:start", "start" if (p == 1 and i == 0) else None,
+            _plot(ax, n[:1], u[:1], f"{r.label}:poi{p}:start", "start" if (p == 1 and i == 0) else None,
                   color=_color(i), marker="o", linestyle="none")
-            _plot(ax, u[-1:], n[-1:], f"{r.label}:poi{p}:end", "end" if (p == 1 and i == 0) else None,
+            _plot(ax, n[-1:], u[-1:], f"{r.label}:poi{p}:end", "end" if (p == 1 and i == 0) else None,
                   color=_color(i), marker="x", linestyle="none", markersize=9)
-    ax.set_xlabel("u [m] (virtual image, along heading)")
-    ax.set_ylabel("n [m] (virtual image, to the right)")
+    ax.axhline(0.0, color="0.5", linewidth=0.6, zorder=0).set_gid("image-centre:u")
+    ax.axvline(0.0, color="0.5", linewidth=0.6, zorder=0).set_gid("image-centre:n")
+    ax.set_xlabel("n [m] (virtual image, to the right)")
+    ax.set_ylabel("u [m] (virtual image, along the heading)")
     ax.set_aspect("equal", adjustable="datalim")
     return _finish(fig, [ax], None), skipped
 
@@ -327,7 +373,8 @@ def fig_thrust(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
 
 
 def fig_yaw(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
-    """Fig. 5d: yaw of target and vehicle [rad], and the yaw error wrap(ψ_target − ψ) [rad]."""
+    """Fig. 5d: yaw of target and vehicle [rad] (unwrapped: continuous across ±π), and the yaw
+    error wrap(ψ_target − ψ) [rad] in (−π, π] (no line drawn across a wrap)."""
     skipped: list[str] = []
     fig, axes = _new(2, "Fig. 5d: yaw of target and vehicle, yaw error")
     bases: set[str] = set()
@@ -336,15 +383,15 @@ def fig_yaw(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
         s = r.series
         if s.truth is not None and s.truth.has("yaw") and s.truth.has("target_yaw"):
             tr = s.truth
-            _plot(axes[0], tr.t, tr["yaw"], f"{r.label}:yaw", f"{r.label}: vehicle", color=_color(i))
-            _plot(axes[0], tr.t, tr["target_yaw"], f"{r.label}:target_yaw", f"{r.label}: target",
+            _plot(axes[0], tr.t, _unwrap(tr["yaw"]), f"{r.label}:yaw", f"{r.label}: vehicle", color=_color(i))
+            _plot(axes[0], tr.t, _unwrap(tr["target_yaw"]), f"{r.label}:target_yaw", f"{r.label}: target",
                   color=_color(i), linestyle="--")
-            _plot(axes[1], tr.t, _wrap(tr["target_yaw"] - tr["yaw"]), f"{r.label}:yaw_err", r.label,
-                  color=_color(i))
+            _plot(axes[1], *_break_jumps(tr.t, _wrap(tr["target_yaw"] - tr["yaw"])), f"{r.label}:yaw_err",
+                  r.label, color=_color(i))
             bases.add("sim")
             shaded.append(r)
         elif s.attitude is not None:
-            _plot(axes[0], s.attitude.t, s.attitude["yaw"], f"{r.label}:yaw", f"{r.label}: vehicle",
+            _plot(axes[0], s.attitude.t, _unwrap(s.attitude["yaw"]), f"{r.label}:yaw", f"{r.label}: vehicle",
                   color=_color(i))
             bases.add("boot")
             skipped.append(f"{r.label}: target yaw and yaw error (need simulation truth)")
@@ -352,8 +399,8 @@ def fig_yaw(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
             skipped.append(f"{r.label}: yaw (no truth, no ATTITUDE)")
     if not bases:
         return None, skipped
-    axes[0].set_ylabel("yaw ψ [rad]")
-    axes[1].set_ylabel("yaw error ψ_t − ψ [rad]")
+    axes[0].set_ylabel("yaw ψ, unwrapped [rad]")
+    axes[1].set_ylabel("yaw error wrap(ψ_t − ψ) [rad]")
     _shade(axes, runs, shaded)
     return _finish(fig, axes, _time_label(bases)), skipped
 
@@ -454,12 +501,12 @@ def make_report(runs: Sequence[RunData], metrics: dict[str, dict], out_dir: Path
 
 
 def run_labels(paths: Sequence[Path]) -> list[str]:
-    """Short unique labels: the run folder's name for flight.tlog, else the file stem."""
+    """Short unique labels: the run folder's name for flight.tlog, else the file stem; clashes
+    become ``folder/stem`` (two runs' companion.tlog), then get ``#n``."""
     raw = [p.parent.name if p.stem == "flight" and p.parent.name else p.stem for p in paths]
-    out = []
-    for i, lb in enumerate(raw):
-        out.append(lb if raw.count(lb) == 1 else f"{lb}#{i + 1}")
-    return out
+    raw = [lb if raw.count(lb) == 1 or not p.parent.name else f"{p.parent.name}/{p.stem}"
+           for lb, p in zip(raw, paths)]
+    return [lb if raw.count(lb) == 1 else f"{lb}#{i + 1}" for i, lb in enumerate(raw)]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

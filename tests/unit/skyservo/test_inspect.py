@@ -52,6 +52,7 @@ def test_summary_of_the_scripted_flight(scripted_flight):
     timeline = [(round(e["t_s"], 6), e["mode"], e["armed"]) for e in s["timeline"]]
     assert timeline == [(0.0, "POSCTL", False), (0.5, "POSCTL", True), (1.0, "OFFBOARD", True),
                         (14.0, "LOITER", True)]          # wall time = sim time / 2
+    assert [e["t_sim_s"] for e in s["timeline"]] == pytest.approx([0.0, 1.0, 2.0, 28.0])   # through the truth
     assert {e["system_status"] for e in s["timeline"]} == {"ACTIVE"} and "status ACTIVE" in s["timeline"][0]["events"]
     assert [(round(e["t_sim_s"], 6), e["event"]) for e in s["sim_events"]] == [
         (0.0, "not offboard"), (0.0, "marker(s) out of view"), (0.4, "all markers in view"),
@@ -59,11 +60,19 @@ def test_summary_of_the_scripted_flight(scripted_flight):
     assert s["companion_states"] == [{"t_sim_s": 1.0, "state": "tracking"}]
     [st] = s["statustext"]
     assert (st["severity"], st["text"], st["t_s"]) == ("WARNING", "Offboard lost: switching to Hold", 14.0)
+    assert st["t_sim_s"] == pytest.approx(28.0)
     [cmd] = s["commands"]
+    assert cmd["t_sim_s"] == pytest.approx(2 * cmd["t_s"])
     assert (cmd["command"], cmd["result"], cmd["source"]) == ("DO_SET_MODE", "ACCEPTED", "1/191")
     written = Counter(name for _, _, name in scripted_flight.builder.records)
     assert {k: v["count"] for k, v in s["message_counts"]["by_type"].items()} == dict(written)
     assert s["message_counts"]["by_type"]["ATTITUDE"]["rate_hz"] == pytest.approx(1501 / 15.0)
+    assert s["message_counts"]["by_type"]["ATTITUDE"]["rate_sim_hz"] == pytest.approx(1501 / 30.0)  # 50 Hz sim
+    assert s["message_counts"]["debug_float_arrays"] == [
+        {"name": "SIMTRUTH", "array_id": 1, "count": 1501, "rate_sim_hz": pytest.approx(1501 / 30.0),
+         "sources": {"1/25": 1501}},
+        {"name": "IBVS", "array_id": 10, "count": 1451, "rate_sim_hz": pytest.approx(1451 / 30.0),
+         "sources": {"1/191": 1451}}]
     by_src = s["message_counts"]["by_source"]
     assert by_src["1/25"]["count"] == 1501 and by_src["1/25"]["types"] == {"DEBUG_FLOAT_ARRAY": 1501}
     assert by_src["1/191"]["types"]["DEBUG_FLOAT_ARRAY"] == 1451
@@ -109,6 +118,30 @@ def test_text_summary_of_a_foreign_log(foreign_flight, capsys):
                    "255/190", "6 MAVLink 1 frames", "703710", "drop_rate_comm max 1.20 %", "errors_comm max 7",
                    "Unavailable metrics:", "no simulation truth", "offboard_time_s            10"):
         assert needle in text, needle
+    assert "(sim " not in text and "per simulated s" not in text     # no truth: wall-clock only
+
+
+def test_foreign_summary_has_no_simulation_times(foreign_flight):
+    s = insp.summarize(read_tlog(foreign_flight.path))
+    assert s["timeline"] and all(e["t_sim_s"] is None for e in s["timeline"] + s["statustext"])
+    assert all(v["rate_sim_hz"] is None for v in s["message_counts"]["by_type"].values())
+    assert s["message_counts"]["debug_float_arrays"] == []
+
+
+def test_wall_to_sim_follows_a_lockstep_pause():
+    """Sim time held while the wall clock runs (plant waiting for the companion) maps flat."""
+    import numpy as np
+
+    from skyservo.series import LogSeries, Table
+
+    wall = np.array([100.0, 100.1, 100.2, 103.2, 103.3])
+    sim = np.array([0.0, 0.02, 0.04, 0.06, 0.08])
+    to_sim = insp.wall_to_sim(LogSeries(truth=Table(sim, {}, "sim", wall)))
+    assert to_sim(100.05) == pytest.approx(0.01)
+    assert to_sim(101.7) == pytest.approx(0.05)            # halfway through the 3 s wait
+    assert to_sim(103.3) == pytest.approx(0.08)
+    assert to_sim(99.5) == pytest.approx(0.0) and to_sim(98.9) is None and to_sim(104.4) is None
+    assert insp.wall_to_sim(LogSeries())(100.0) is None
 
 
 def test_damaged_log_report_in_json(scripted_flight, tmp_path, capsys):

@@ -62,7 +62,8 @@ def test_paper_window_differs_and_scenario_wins(scripted_flight):
     m = compute_metrics(scripted_flight.path, paper)
     assert m["xy_err_rms_m"]["wind"] == pytest.approx(0.05, rel=FLOAT32)
     assert m["xy_err_rms_m"]["after"] is None
-    assert "no truth samples in [60, 30]" in m["unavailable"]["xy_err_rms_m.after"]
+    assert m["unavailable"]["xy_err_rms_m.after"] == \
+        "no truth samples in the after window (the log ends at 30 s, the window starts at 60 s)"
 
 
 def test_wind_disabled_scenario_has_no_wind_window(scripted_flight):

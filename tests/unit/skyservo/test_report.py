@@ -89,14 +89,17 @@ def test_fig4b_poi_tracks_with_start_and_end(sitl):
     fig, skipped = report.fig_poi([run])
     assert skipped == []
     for p in range(1, 5):
-        u, n = _xy(fig, f"sitl:poi{p}")
+        n, u = _xy(fig, f"sitl:poi{p}")                 # as the image is seen: n across, u up
         np.testing.assert_allclose(u, ibvs[f"u{p}"], **F32)
         np.testing.assert_allclose(n, ibvs[f"n{p}"], **F32)
-        su, sn = _xy(fig, f"sitl:poi{p}:start")
-        eu, en = _xy(fig, f"sitl:poi{p}:end")
+        sn, su = _xy(fig, f"sitl:poi{p}:start")
+        en, eu = _xy(fig, f"sitl:poi{p}:end")
         assert (su[0], sn[0]) == pytest.approx((ibvs[f"u{p}"][0], ibvs[f"n{p}"][0]), rel=2e-6)
         assert (eu[0], en[0]) == pytest.approx((ibvs[f"u{p}"][-1], ibvs[f"n{p}"][-1]), rel=2e-6)
         assert _line(fig, f"sitl:poi{p}:start").get_marker() == "o"
+    ax = fig.axes[0]
+    assert ax.get_xlabel().startswith("n [m]") and ax.get_ylabel().startswith("u [m]")
+    assert _xy(fig, "image-centre:u")[1].tolist() == [0.0, 0.0]          # horizontal line u = 0
     _assert_units(fig)
 
 
@@ -157,12 +160,56 @@ def test_fig5c_thrust_and_5d_yaw(sitl):
     _, yaw = _xy(fig, "sitl:yaw")
     _, tyaw = _xy(fig, "sitl:target_yaw")
     _, err = _xy(fig, "sitl:yaw_err")
-    np.testing.assert_allclose(yaw, truth["yaw"], **F32)
+    np.testing.assert_allclose(_wrap(yaw), truth["yaw"], **F32)          # the log's yaw, unwrapped
     np.testing.assert_allclose(tyaw, truth["target_yaw"], **F32)
+    assert np.all(np.abs(np.diff(yaw)) < math.pi)                         # no ±pi seam drawn
+    assert yaw[-1] == pytest.approx(2 * math.pi - 3.1, rel=1e-6)          # -3.1 continued past +pi
     assert err[750] == pytest.approx(-0.3, abs=1e-6)
     assert err[-1] == pytest.approx(2 * float(np.float32(3.1)) - 2 * math.pi, rel=1e-6)   # across ±pi
     assert np.all(np.abs(err) <= math.pi)
     _assert_units(fig)
+
+
+def _wrap(a):
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+def _yaw_run(t, yaw, target_yaw, wind=(20.0, 60.0)):
+    from skyservo.metrics import Windows
+    from skyservo.series import LogSeries, Table
+
+    cols = {"yaw": np.asarray(yaw, float), "target_yaw": np.asarray(target_yaw, float)}
+    return report.RunData("ramp", LogSeries(truth=Table(np.asarray(t, float), cols, "sim", 1e9 + t)),
+                          Windows(5.0, wind[0], wind[1], 2.5, "test"))
+
+
+def test_fig5d_yaw_error_wrap_is_not_drawn_as_a_line():
+    """A target yaw ramp at 0.5 rad/s against a still vehicle: the error wraps at t = 2 pi k + pi."""
+    t = np.arange(0.0, 20.0, 0.02)
+    fig, _ = report.fig_yaw([_yaw_run(t, np.zeros_like(t), _wrap(0.5 * t))])
+    x, tyaw = _xy(fig, "ramp:target_yaw")
+    np.testing.assert_allclose(tyaw, 0.5 * t, atol=1e-9)                    # unwrapped ramp
+    x, err = _xy(fig, "ramp:yaw_err")
+    gaps = np.flatnonzero(np.isnan(err))
+    seams = np.flatnonzero(np.abs(np.diff(_wrap(0.5 * t))) > math.pi)
+    assert len(gaps) == len(seams) == 2                                     # at pi and 3 pi rad (t = 2 pi, 6 pi s)
+    np.testing.assert_allclose(err[np.isfinite(err)], _wrap(0.5 * t), atol=1e-12)   # every sample, in order
+    np.testing.assert_allclose(x[gaps], 0.5 * (t[seams] + t[seams + 1]))
+    finite_runs = np.split(err, gaps)
+    assert all(np.all(np.abs(np.diff(r[np.isfinite(r)])) < 0.1) for r in finite_runs)
+
+
+def test_wind_shading_is_clipped_to_the_data():
+    t = np.arange(0.0, 30.0, 0.02)
+    fig, _ = report.fig_yaw([_yaw_run(t, np.zeros_like(t), 0.01 * t)])
+    [patch] = [p for p in fig.axes[0].patches if (p.get_gid() or "").startswith("wind:")]
+    assert patch.get_gid() == "wind:20.0:60.0"
+    x0, x1 = patch.get_x(), patch.get_x() + patch.get_width()
+    assert (x0, x1) == pytest.approx((20.0, t[-1]))
+    assert fig.axes[0].get_xlim()[1] < 35.0                                  # not stretched to 60 s
+    t = np.arange(0.0, 15.0, 0.02)
+    fig, _ = report.fig_yaw([_yaw_run(t, np.zeros_like(t), 0.01 * t)])
+    assert _wind_spans(fig) == []                                            # a 15 s log: no wind
 
 
 def test_several_logs_overlay_with_a_legend(sitl, foreign):
@@ -241,4 +288,7 @@ def test_run_labels_are_unique():
 
     labels = report.run_labels([Path("runs/a/flight.tlog"), Path("runs/b/flight.tlog"), Path("x/mp.tlog"),
                                 Path("y/mp.tlog")])
-    assert labels == ["a", "b", "mp#3", "mp#4"]
+    assert labels == ["a", "b", "x/mp", "y/mp"]
+    labels = report.run_labels([Path("r1/flight.tlog"), Path("r1/companion.tlog"), Path("r2/companion.tlog"),
+                                Path("r2/companion.tlog")])
+    assert labels == ["r1", "r1/companion", "r2/companion#3", "r2/companion#4"]
