@@ -367,7 +367,7 @@ def format_summary(s: dict) -> str:
                      if d["resync_offset"] is not None else "nothing after it")
             lines.append(f"  {d['kind']} at byte {d['offset']}: {d['detail']}; {where}")
     b = s["metrics_basis"]
-    lines.append(f"Metrics (windows from {b['source']}: wind {_fmt(b['wind_start_s'])}-{_fmt(b['wind_end_s'])} s, "
+    lines.append(f"Metrics (windows and z_d: {b['source']}; wind {_fmt(b['wind_start_s'])}-{_fmt(b['wind_end_s'])} s, "
                  f"z_d {_fmt(b['z_d_m'])} m):")
     m = s["metrics"]
     for k, v in m.items():

@@ -85,8 +85,9 @@ def resolve_windows(series: LogSeries, scenario: Scenario | None = None) -> Wind
         if on.size:
             last = on[-1]
             end = truth.t[last + 1] if last + 1 < len(truth) else truth.t[last]
+            note = "" if last + 1 < len(truth) else "; the log ends inside it"
             return Windows(CALM_START_S, float(truth.t[on[0]]), float(end), paper.outer.z_d,
-                           "inferred from truth wind_gate (z_d: paper default)")
+                           f"inferred from truth wind_gate{note} (z_d: paper default)")
     return Windows(CALM_START_S, paper.wind.start, paper.wind.end, paper.outer.z_d, "paper defaults")
 
 

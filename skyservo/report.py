@@ -535,7 +535,7 @@ def main(args: argparse.Namespace) -> int:
         windows = resolve_windows(series, scenario)
         runs.append(RunData(label, series, windows))
         metrics[label] = compute_metrics(series, scenario)
-        note = f"{path} ({sum(series.counts.values())} messages; windows from {windows.source}"
+        note = f"{path} ({sum(series.counts.values())} messages; windows and z_d: {windows.source}"
         if reader.stats.damage:
             first = reader.stats.damage[0]
             note += f"; {len(reader.stats.damage)} damaged region(s), first at byte {first.offset}"

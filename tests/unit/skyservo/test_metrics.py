@@ -56,6 +56,27 @@ def test_window_inferred_from_wind_gate_without_scenario(scripted_flight):
     _check(compute_metrics(series), scripted_flight.expected)
 
 
+def test_window_of_a_log_cut_inside_the_wind(scripted_flight, tmp_path):
+    """Cut at t = 15 s (inside the scripted [12, 20) s wind): the window ends at the last sample, and says so."""
+    offs = scripted_flight.builder.offsets()
+    names = [name for _, _, name in scripted_flight.builder.records]
+    truth_idx = [i for i, n in enumerate(names) if n == "DEBUG_FLOAT_ARRAY"]
+    cut = tmp_path / "cut.tlog"
+    data = scripted_flight.path.read_bytes()
+    cut.write_bytes(data[:offs[next(i for i in truth_idx if i > 0 and _truth_t(scripted_flight, i) > 15.0)]])
+    win = resolve_windows(extract_series(read_tlog(cut)), None)
+    assert (win.wind_start, win.wind_end) == (pytest.approx(12.0), pytest.approx(15.0))
+    assert "the log ends inside it" in win.source
+    full = resolve_windows(extract_series(read_tlog(scripted_flight.path)), None)
+    assert "ends inside" not in full.source
+
+
+def _truth_t(flight, i: int) -> float:
+    frame = flight.builder.records[i][1]
+    msg = mavlink.MAVLink(None).decode(bytearray(frame))
+    return msg.time_usec * 1e-6 if msg.array_id == wire.TRUTH.array_id else -1.0
+
+
 def test_paper_window_differs_and_scenario_wins(scripted_flight):
     """With the paper's 20-60 s window the wind RMS is the [20, 30] tail, not the scripted wind."""
     paper = Scenario()
