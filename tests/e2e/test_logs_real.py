@@ -5,7 +5,8 @@ One 8 s PX4-personality flight (plant and companion as two processes, lockstep),
 * pymavlink's own ``mavlogdump.py`` prints every message of each log (DEBUG_FLOAT_ARRAY
   included) and its per-type / per-source counts equal our reader's;
 * pymavlink's ``mavflightmodes.py`` shows the mode change Hold -> OFFBOARD, the same sequence
-  inspect's summary decodes (in-process: the CLI's start-up imports every subcommand);
+  inspect's summary decodes (in-process: the CLI's start-up imports every subcommand); and
+  LOITER -> GUIDED_NOGPS on a 4 s flight with the ArduPilot personality;
 * ``skyservo inspect --json`` gives exactly the metrics of metrics.json;
 * ``skyservo report`` writes every figure, index.html references them, and a figure's line holds
   the values pymavlink decodes from the log.
@@ -35,6 +36,7 @@ pytestmark = pytest.mark.e2e
 BIN = Path(sys.executable).parent
 SKYSERVO = [sys.executable, "-m", "skyservo.cli"]
 DURATION_S = 8.0
+ARDU_DURATION_S = 4.0
 LOGS = ("flight.tlog", "companion.tlog")
 
 
@@ -47,14 +49,35 @@ def _tool(name: str, *args: str) -> subprocess.CompletedProcess:
     return _run([sys.executable, str(BIN / name), *args])
 
 
+def _fly_both(base: Path) -> dict[str, Path]:
+    """The PX4 flight and the short ArduPilot one, side by side (free ports: runs do not clash)."""
+    runs = {"px4": (base / "run", DURATION_S, ()), "ardupilot": (base / "ardu", ARDU_DURATION_S,
+                                                                  ("--personality", "ardupilot"))}
+    procs = {}
+    for key, (out, duration, extra) in runs.items():
+        procs[key] = subprocess.Popen([*SKYSERVO, "run", "--duration", str(duration), "--out", str(out),
+                                       "--no-progress", *extra], stdin=subprocess.DEVNULL,
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for key, proc in procs.items():
+        try:
+            _, err = proc.communicate(timeout=240)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+        assert proc.returncode == 0, f"skyservo run ({key}) failed ({proc.returncode}):\n{err[-3000:]}"
+        for name in (*LOGS, "metrics.json", "scenario.toml"):
+            assert (runs[key][0] / name).is_file(), f"{key}: {name}"
+    return {key: out for key, (out, _, _) in runs.items()}
+
+
 @pytest.fixture(scope="module")
-def flown(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("real") / "run"
-    res = _run([*SKYSERVO, "run", "--duration", str(DURATION_S), "--out", str(out), "--no-progress"], timeout=240)
-    assert res.returncode == 0, f"skyservo run failed ({res.returncode}):\n{res.stderr[-3000:]}"
-    for name in (*LOGS, "metrics.json", "scenario.toml"):
-        assert (out / name).is_file(), name
-    return out
+def runs(tmp_path_factory) -> dict[str, Path]:
+    return _fly_both(tmp_path_factory.mktemp("real"))
+
+
+@pytest.fixture(scope="module")
+def flown(runs) -> Path:
+    return runs["px4"]
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +115,8 @@ def test_mavlogdump_prints_every_message_our_reader_reads(flown, dumps, name):
         ours_f = np.array([list(m.data) for m in read], dtype=float)
         np.testing.assert_array_equal(theirs_f, ours_f)          # NaN == NaN: same bits decoded
         t = ours_f[:, layout.index("t")]
-        assert t[-1] == pytest.approx(DURATION_S, abs=0.05)
+        # the plant's truth reaches the end; the companion's last arrays may still be in flight when it stops
+        assert t[-1] == pytest.approx(DURATION_S, abs=0.05 if layout is wire.TRUTH else 0.25)
 
 
 def _flightmodes(path: Path) -> list[str]:
@@ -121,6 +145,17 @@ def test_mavflightmodes_shows_hold_then_offboard_as_inspect_does(flown, name):
     [cmd] = [c for c in summary["commands"] if c["command"] == "DO_SET_MODE" and c["result"] is not None]
     assert cmd["result"] == "ACCEPTED"
     assert summary["damage"]["ok"] and summary["link"]["seq_lost"].get("1/1") == 0
+
+
+def test_ardupilot_personality_modes_decode_with_pymavlink_and_inspect(runs):
+    """A 4 s flight as ArduPilot: LOITER, then GUIDED_NOGPS (the companion's offboard mode)."""
+    out = runs["ardupilot"]
+    changes = _flightmodes(out / "flight.tlog")
+    assert changes == ["LOITER", "GUIDED_NOGPS"]
+    summary = insp.summarize_file(out / "flight.tlog")
+    assert [v["autopilot"] for v in summary["vehicles"] if v["is_autopilot"]] == ["ARDUPILOTMEGA"]
+    assert [e["mode"] for e in summary["timeline"] if e["source"] == "1/1"] == changes
+    assert summary["metrics"]["offboard_time_s"] == pytest.approx(ARDU_DURATION_S - 1.24, abs=0.1)  # engage 1.2 s
 
 
 def test_inspect_json_metrics_equal_metrics_json(flown):
