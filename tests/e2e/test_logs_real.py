@@ -9,7 +9,9 @@ One 8 s PX4-personality flight (plant and companion as two processes, lockstep),
   LOITER -> GUIDED_NOGPS on a 4 s flight with the ArduPilot personality;
 * ``skyservo inspect --json`` gives exactly the metrics of metrics.json;
 * ``skyservo report`` writes every figure, index.html references them, and a figure's line holds
-  the values pymavlink decodes from the log.
+  the values pymavlink decodes from the log;
+* a plant run with a signing key: every frame of its tlog is signed, inspect counts them and
+  mavlogdump still prints them all.
 
 pymavlink's tools run from ``sys.executable``'s bin folder (the venv that runs the tests).
 """
@@ -194,3 +196,22 @@ def test_report_writes_every_figure_from_the_logs(flown, dumps, tmp_path):
     np.testing.assert_allclose(x, np.array(sorted(ibvs)) * 1e-6, atol=1e-9)
     np.testing.assert_array_equal(y, np.array([ibvs[k] for k in sorted(ibvs)], dtype=float))
     assert np.nanmax(y) > 0.0                                         # the gain did adapt
+
+
+def test_signed_plant_log_is_counted_and_dumped(tmp_path):
+    key = tmp_path / "key.hex"
+    key.write_text("ab" * 32 + "\n")
+    out = tmp_path / "signed"
+    # no companion, no camera, no GCS: the plant alone, its messages signed (cwd: a folder of our own)
+    res = subprocess.run([*SKYSERVO, "plant", "--gcs", "none", "--mavlink", "udpout:127.0.0.1:9",
+                          "--zenoh-listen", "none", "--renderer", "none", "--set", "wind.enabled=false",
+                          "--duration", "2", "--signing-key", str(key), "--out", str(out)],
+                         capture_output=True, text=True, timeout=120, check=False, cwd=tmp_path,
+                         stdin=subprocess.DEVNULL)
+    assert res.returncode == 0, res.stderr[-2000:]
+    summary = insp.summarize_file(out / "flight.tlog")
+    assert summary["damage"]["ok"] and summary["messages"] > 100
+    assert summary["link"]["signed_frames"] == summary["records"] == summary["messages"]
+    dump = _tool("mavlogdump.py", "--format", "json", str(out / "flight.tlog"))
+    assert dump.returncode == 0, dump.stderr[-2000:]
+    assert sum(line.startswith("{") for line in dump.stdout.splitlines()) == summary["messages"]
