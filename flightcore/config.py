@@ -404,14 +404,16 @@ def _apply_override(table: dict, path: list[str], value: Any, text: str) -> None
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
     """``paper`` -> scenarios/paper.toml; anything else is a file path."""
     p = Path(name_or_path)
-    if p.suffix != ".toml" and not p.exists():
+    if p.suffix != ".toml" and not p.is_file():
+        # A bare name (``paper``) is a scenario shipped in scenarios/, even if a folder of that
+        # name happens to exist in the working directory.
         candidate = SCENARIO_DIR / f"{name_or_path}.toml"
-        if candidate.exists():
+        if candidate.is_file():
             return candidate
         known = ", ".join(sorted(x.stem for x in SCENARIO_DIR.glob("*.toml")))
         raise ConfigError(f"scenario {str(name_or_path)!r} is neither a file nor a known scenario ({known})")
-    if not p.exists():
-        raise ConfigError(f"scenario file {str(p)!r} does not exist")
+    if not p.is_file():
+        raise ConfigError(f"scenario file {str(p)!r} does not exist or is not a file")
     return p
 
 

@@ -111,3 +111,12 @@ def test_with_seed_derives_every_stream_deterministically():
 def test_unknown_scenario_name():
     with pytest.raises(ConfigError, match="neither a file nor a known scenario"):
         load_scenario("papr")
+
+
+def test_scenario_name_wins_over_a_folder_of_that_name(tmp_path, monkeypatch):
+    (tmp_path / "paper").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("paper") == Scenario()
+    (tmp_path / "dir.toml").mkdir()
+    with pytest.raises(ConfigError, match="not a file"):
+        load_scenario("dir.toml")
