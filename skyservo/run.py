@@ -63,6 +63,7 @@ RUN_FILES = ("flight.tlog", "companion.tlog", "scenario.toml", "companion-scenar
              "plant.log", "companion.log", "plant.stderr", "companion.stderr")
 POLL_S = 0.05              # [s of wall time] between looks at the children and the GCS link
 FAILSAFE_SETTLE_S = 1.2    # [s of wall time] after the failsafe text: its HEARTBEAT (1 Hz) is in the tlog
+RCVBUF_BYTES = 4 << 20      # GCS-link socket receive buffer
 FAILSAFE_TEXT = re.compile(r"^(Failsafe|Guided timeout)", re.I)   # autopilot/modes.py tick() events
 
 
@@ -240,6 +241,10 @@ class Progress:
         self.duration = duration
         self.stream = stream if stream is not None else sys.stderr
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:  # room for a burst of a fast plant between polls (capped by net.core.rmem_max)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
+        except OSError:
+            pass
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
         self.port: int = self.sock.getsockname()[1]

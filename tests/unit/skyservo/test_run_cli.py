@@ -225,6 +225,13 @@ def test_help_matches_the_documented_synopsis(capsys):
     assert "exit codes:" in help_text
 
 
+def test_sigterm_is_an_interruption_with_exit_code_143():
+    with pytest.raises(KeyboardInterrupt) as exc:   # so fly() stops both children as on Ctrl-C
+        run._on_sigterm(15, None)
+    assert exc.value.exit_code == run.EXIT_TERMINATED == 128 + 15
+    assert getattr(KeyboardInterrupt(), "exit_code", run.EXIT_INTERRUPTED) == 128 + 2
+
+
 def test_run_result_unpacks_as_code_and_metrics():
     code, metrics = run.RunResult(3, {"crashed": True})
     assert code == 3 and metrics == {"crashed": True}
