@@ -35,6 +35,14 @@ REFINE_WIN_CELLS = 1.0
 #: four markers; 640x480 at 5 m with 0.15 m markers 86 % -> 100 %).
 PIXELS_PER_CELL = 8
 
+#: Region of interest around the previous frame's markers (:meth:`ArucoDetector.detect_tracked`):
+#: their bounding box grown by ROI_MARGIN_REL of its larger side plus ROI_MARGIN_PX on every
+#: side. At 50 Hz the board moves a few pixels per frame (a 1 rad/s tilt rate is 10 px per frame
+#: at 640x480); whatever leaves the region is caught by the full-frame fallback. The margin also
+#: keeps ArUco's adaptive-threshold windows (<= 23 px) clear of the crop edge.
+ROI_MARGIN_PX = 24
+ROI_MARGIN_REL = 0.15
+
 
 @dataclass(frozen=True)
 class MarkerDetection:
@@ -108,9 +116,42 @@ class ArucoDetector:
         self._detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dict_id), params)
         self._index = {mid: k for k, mid in enumerate(ids)}
         self.duplicates = 0
+        self.roi_hits = 0        # frames answered from the region of interest alone
+        self.roi_fallbacks = 0   # frames where the region missed a marker: full frame searched
+
+    def detect_tracked(self, image: np.ndarray, previous: MarkerDetection | None) -> MarkerDetection:
+        """Detect in a region around ``previous``'s markers, else in the whole image.
+
+        When ``previous`` holds every configured marker, only its bounding box grown by
+        ROI_MARGIN_REL of its larger side + ROI_MARGIN_PX is searched; if that region does not
+        yield every configured marker, the whole image is searched (so the result never misses a
+        marker the full-frame search would find because of the region). Corners are in
+        full-image pixels either way.
+        """
+        gray = self._gray(image)
+        if previous is not None and previous.count == len(self.marker_ids):
+            c = previous.corners_px
+            lo_c, hi_c = float(c[:, :, 0].min()), float(c[:, :, 0].max())
+            lo_r, hi_r = float(c[:, :, 1].min()), float(c[:, :, 1].max())
+            m = ROI_MARGIN_PX + ROI_MARGIN_REL * max(hi_c - lo_c, hi_r - lo_r)
+            h, w = gray.shape
+            c0, c1 = max(0, int(lo_c - m)), min(w, int(hi_c + m) + 2)
+            r0, r1 = max(0, int(lo_r - m)), min(h, int(hi_r + m) + 2)
+            if c1 - c0 >= 8 and r1 - r0 >= 8:
+                det = self._detect_gray(gray[r0:r1, c0:c1], (c0, r0))
+                if det.count == len(self.marker_ids):
+                    self.roi_hits += 1
+                    return det
+                self.roi_fallbacks += 1
+        return self._detect_gray(gray, (0, 0))
 
     def detect(self, image: np.ndarray) -> MarkerDetection:
         """Detect the configured markers in a mono8 (H, W) or bgr8 (H, W, 3) uint8 image."""
+        return self._detect_gray(self._gray(image), (0, 0))
+
+    @staticmethod
+    def _gray(image: np.ndarray) -> np.ndarray:
+        """The (H, W) uint8 view of a validated mono8 / bgr8 image (ValueError otherwise)."""
         if not isinstance(image, np.ndarray):
             raise ValueError(f"image must be a numpy array, got {type(image).__name__}")
         if image.dtype != np.uint8:
@@ -123,6 +164,10 @@ class ArucoDetector:
             raise ValueError(f"image shape must be (H, W) mono8 or (H, W, 3) bgr8, got {image.shape}")
         if gray.shape[0] < 8 or gray.shape[1] < 8:
             raise ValueError(f"image of shape {image.shape} is too small to hold a marker")
+        return gray
+
+    def _detect_gray(self, gray: np.ndarray, offset: tuple[int, int]) -> MarkerDetection:
+        """detectMarkers on a (sub-)image whose pixel (0, 0) is image pixel ``offset`` (col, row)."""
         corners, ids, _ = self._detector.detectMarkers(np.ascontiguousarray(gray))
         found: dict[int, np.ndarray] = {}
         if ids is not None:
@@ -138,6 +183,8 @@ class ArucoDetector:
                 found[mid] = np.asarray(c, dtype=float).reshape(4, 2)
         order = [mid for mid in self.marker_ids if mid in found]
         corners_px = (np.stack([found[m] for m in order]) if order else np.zeros((0, 4, 2)))
+        if offset != (0, 0):
+            corners_px += offset
         return MarkerDetection(ids=tuple(order), corners_px=corners_px,
                                centres_px=diagonal_intersection(corners_px))
 
