@@ -21,7 +21,10 @@ What it does on the wire (DESIGN §4, reference/mavlink-and-peers.md §2.4, §2.
   connection that raises (unplugged serial port) is reopened every ``reopen_after_s``.
 
 Messages this client does not consume itself (ATTITUDE, LOCAL_POSITION_NED, ...) are returned
-by :meth:`OffboardClient.poll` for the app. pymavlink must have been imported after
+by :meth:`OffboardClient.poll` for the app. On an unsigned UDP link, single-message datagrams
+whose id is in ``LinkConfig.skip_msg_ids`` or that come from the simulation-truth component
+are written to the tlog as received but not decoded (nobody here reads them; decoding a
+58-float DEBUG_FLOAT_ARRAY costs more than the rest of a frame's telemetry). pymavlink must have been imported after
 ``flightcore.mavlink_env.configure()`` (the entry points do that).
 """
 
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
+import select
 import struct
 import time
 from dataclasses import dataclass
@@ -65,6 +69,14 @@ AP_OFFBOARD = 20           # GUIDED_NOGPS: attitude + thrust only
 AP_HOLD = 5                # LOITER
 AP_HOLD_MODES = frozenset({2, 4, 5, 16, 17})  # modes in which the vehicle holds by itself
 GUID_OPTIONS_THRUST_BIT = 8  # bit 3: SET_ATTITUDE_TARGET thrust is thrust, not climb rate
+
+#: Telemetry the companion never reads (logged raw, not decoded): SYS_STATUS 1, SYSTEM_TIME 2,
+#: ATTITUDE_QUATERNION 31, ATTITUDE_TARGET 83, WIND_COV 231, HOME_POSITION 242,
+#: EXTENDED_SYS_STATE 245, DEBUG_FLOAT_ARRAY 350.
+SKIP_MSG_IDS = frozenset({1, 2, 31, 83, 231, 242, 245, 350})
+_MAVLINK2_STX = 0xFD
+_MAVLINK2_OVERHEAD = 12  # header 10 + CRC 2 (unsigned)
+_TLOG_STAMP = struct.Struct(">Q")
 
 
 # ------------------------------------------------------------------------------------------
@@ -173,6 +185,7 @@ class LinkConfig:
     target_component: int = wire.AUTOPILOT_COMPID
     source_system: int = wire.VEHICLE_SYSID
     source_component: int = wire.COMPANION_COMPID
+    skip_msg_ids: frozenset[int] = SKIP_MSG_IDS
 
 
 @dataclass
@@ -215,6 +228,7 @@ class OffboardClient:
         self.received = 0
         self._backlog: list[Any] = []  # vehicle messages drained by the blocking helpers
         self._statustext_id = 0
+        self.skipped = 0   # datagrams logged without decoding (skip_msg_ids, truth component)
 
     # -- lifecycle --------------------------------------------------------------------------
 
@@ -287,8 +301,12 @@ class OffboardClient:
 
     def _log_tlog(self, msg: Any) -> None:
         if self._tlog is not None:
+            self._log_raw(msg.get_msgbuf())
+
+    def _log_raw(self, buf: bytes) -> None:
+        if self._tlog is not None:
             usec = int(time.time() * 1e6) & ~3
-            self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
+            self._tlog.write(_TLOG_STAMP.pack(usec) + bytes(buf))
 
     def send_heartbeat(self) -> None:
         mav = self._mav
@@ -365,6 +383,9 @@ class OffboardClient:
         """Drain what has arrived (non-blocking); returns the vehicle messages not consumed here."""
         self._maintain()
         out, self._backlog = self._backlog, []
+        if self._udp_fast_path():
+            self._poll_datagrams(max_messages, out)
+            return out
         for _ in range(max_messages):
             if self._conn is None:
                 break
@@ -375,14 +396,65 @@ class OffboardClient:
                 break
             if msg is None:
                 break
-            mtype = msg.get_type()
-            if mtype == "BAD_DATA":
-                continue
-            self.received += 1
-            self._log_tlog(msg)
-            if self._handle(msg, mtype):
-                out.append(msg)
+            self._accept(msg, out)
         return out
+
+    def _accept(self, msg: Any, out: list[Any]) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            return
+        self.received += 1
+        self._log_tlog(msg)
+        if self._handle(msg, mtype):
+            out.append(msg)
+
+    def _udp_fast_path(self) -> bool:
+        """True for an unsigned pymavlink UDP connection (one datagram per read)."""
+        c = self._conn
+        return c is not None and self.cfg.signing_key is None and hasattr(c, "udp_server")
+
+    def _poll_datagrams(self, max_messages: int, out: list[Any]) -> None:
+        """Read datagrams (``mavudp.recv``: one per call, "" when none): skip-listed single
+        messages go to the tlog raw, the rest through the pymavlink parser, as ``recv_msg``
+        would, without its per-message bookkeeping (nothing here reads it)."""
+        conn = self._conn
+        skip = self.cfg.skip_msg_ids
+        for _ in range(max_messages):
+            try:
+                data = conn.recv()
+            except OSError as exc:
+                self._link_failed(exc)
+                return
+            if not data:
+                return
+            n = len(data)
+            if (n >= _MAVLINK2_OVERHEAD and data[0] == _MAVLINK2_STX and data[2] == 0
+                    and n == _MAVLINK2_OVERHEAD + data[1]
+                    and (data[6] == wire.TRUTH_COMPID or (data[7] | data[8] << 8 | data[9] << 16) in skip)):
+                self.received += 1
+                self.skipped += 1
+                self._log_raw(data)
+                continue
+            try:
+                msgs = conn.mav.parse_buffer(data) or []
+            except Exception as exc:  # pymavlink on garbage: drop the datagram, reset the parser
+                log.debug("MAVLink parse error: %s", exc)
+                conn.mav.buf = bytearray()
+                conn.mav.buf_index = 0
+                continue
+            for msg in msgs:
+                self._accept(msg, out)
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        """Block until MAVLink data is waiting (or timeout_s passes); True if readable."""
+        fd = getattr(self._conn, "fd", None) if self._conn is not None else None
+        if fd is None:
+            time.sleep(max(0.0, min(timeout_s, 0.001)))
+            return False
+        try:
+            return bool(select.select([fd], [], [], max(0.0, timeout_s))[0])
+        except (OSError, ValueError):
+            return False
 
     def _maintain(self) -> None:
         now = self._clock()

@@ -463,7 +463,7 @@ def test_link_loss_is_reported_and_a_failed_connection_is_reopened():
         def broken():
             raise OSError("device unplugged")
 
-        client._conn.recv_msg = broken                   # the link fails under us
+        client._conn.recv = broken                       # the link fails under us (both read paths)
         client.poll()
         assert client._conn is None
         client.poll()                                    # not yet: reopen_after_s of wall time
