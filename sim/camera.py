@@ -46,7 +46,7 @@ import numpy as np
 from flightcore.config import CameraParams, TargetParams
 from flightcore.frames import quat_to_matrix, rotation_matrix
 from flightcore.state import TargetState
-from sim.target import board_texture, marker_corners_world
+from sim.target import board_texture, board_to_world, marker_corners_board
 
 log = logging.getLogger(__name__)
 
@@ -123,13 +123,26 @@ def markers_in_view(vehicle_pos, vehicle_quat, target: TargetState, cam: CameraP
 
     Inside means within the pixel area [-0.5, W - 0.5] x [-0.5, H - 0.5].
     """
-    K = intrinsics(cam)
-    corners = marker_corners_world(target, tp).reshape(-1, 3)
-    px, z = project_points(corners, vehicle_pos, vehicle_quat, mount_rotation(cam), K)
-    with np.errstate(invalid="ignore"):
-        inside = ((z > NEAR_M) & (px[:, 0] >= -0.5) & (px[:, 0] <= K.width - 0.5)
-                  & (px[:, 1] >= -0.5) & (px[:, 1] <= K.height - 0.5))
-    return int(inside.reshape(4, 4).all(axis=1).sum())
+    return MarkerVisibility(cam, tp).count(vehicle_pos, vehicle_quat, target)
+
+
+class MarkerVisibility:
+    """:func:`markers_in_view` with the camera and board constants computed once (per-frame use)."""
+
+    def __init__(self, cam: CameraParams, tp: TargetParams) -> None:
+        self.K = intrinsics(cam)
+        self.R_BC = mount_rotation(cam)
+        self._corners_board = marker_corners_board(tp).reshape(-1, 2)
+
+    def count(self, vehicle_pos, vehicle_quat, target: TargetState) -> int:
+        """Number of markers whose 4 corners all project inside the image (with Z_c > 0)."""
+        K = self.K
+        corners = board_to_world(self._corners_board, target)  # = marker_corners_world, flattened
+        px, z = project_points(corners, vehicle_pos, vehicle_quat, self.R_BC, K)
+        with np.errstate(invalid="ignore"):
+            inside = ((z > NEAR_M) & (px[:, 0] >= -0.5) & (px[:, 0] <= K.width - 0.5)
+                      & (px[:, 1] >= -0.5) & (px[:, 1] <= K.height - 0.5))
+        return int(inside.reshape(4, 4).all(axis=1).sum())
 
 
 def board_plane_homography(vehicle_pos, vehicle_quat, R_BC: np.ndarray, K: Intrinsics,
@@ -294,8 +307,12 @@ class PyBulletRenderer:
     """
 
     TEXTURE_PPM = 1000.0
+    #: Pixels added around the projected board outline when only that window is rendered.
+    WINDOW_MARGIN_PX = 2
 
-    def __init__(self, client_id: int, cam: CameraParams, tp: TargetParams):
+    def __init__(self, client_id: int, cam: CameraParams, tp: TargetParams, window: bool = True):
+        """window : render only the image window the board covers (TinyRenderer's cost follows
+        the image size, DESIGN §6) and fill the rest with the background grey."""
         import pybullet as p
 
         self._p = p
@@ -308,6 +325,9 @@ class PyBulletRenderer:
         self._effects = _ImageEffects(cam)
         self._tmp = tempfile.TemporaryDirectory(prefix="skyservo-board-")
         tex, length, width = board_texture(tp, self.TEXTURE_PPM)
+        self._outline = np.column_stack((_board_outline(length, width), np.ones(4)))  # board frame, (4, 3)
+        self._window = bool(window)
+        self.windowed_frames = 0
         obj = _write_board_mesh(Path(self._tmp.name), tex, length, width)
         vis = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), meshScale=[1.0, 1.0, 1.0],
                                   physicsClientId=self.client_id)
@@ -318,7 +338,8 @@ class PyBulletRenderer:
                                          physicsClientId=self.client_id)
         self._proj = self._projection_matrix(near=0.01, far=100.0)
 
-    def _projection_matrix(self, near: float, far: float) -> list[float]:
+    def _projection_matrix(self, near: float, far: float, window: tuple[int, int, int, int] | None = None
+                           ) -> list[float]:
         """OpenGL projection (column-major 16 floats) reproducing K, with TinyRenderer's offset removed.
 
         Eye frame: x right, y up, looking along -z (= OpenCV camera frame with y, z negated).
@@ -326,12 +347,16 @@ class PyBulletRenderer:
         """
         K = self.K
         W, H = K.width, K.height
+        cx, cy = K.cx, K.cy
+        if window is not None:  # (col0, row0, width, height): the same rays, a smaller image
+            cx, cy = cx - window[0], cy - window[1]
+            W, H = window[2], window[3]
         sx, sy = TINY_SHIFT_PX
         P = np.zeros((4, 4))
         P[0, 0] = 2.0 * K.fx / W
-        P[0, 2] = 1.0 - 2.0 * (K.cx - sx + 0.5) / W
+        P[0, 2] = 1.0 - 2.0 * (cx - sx + 0.5) / W
         P[1, 1] = 2.0 * K.fy / H
-        P[1, 2] = 2.0 * (K.cy - sy + 0.5) / H - 1.0
+        P[1, 2] = 2.0 * (cy - sy + 0.5) / H - 1.0
         P[2, 2] = -(far + near) / (far - near)
         P[2, 3] = -2.0 * far * near / (far - near)
         P[3, 2] = -1.0
@@ -354,15 +379,44 @@ class PyBulletRenderer:
         p.resetBasePositionAndOrientation(self.body_id, [float(v) for v in target.pos], orn,
                                           physicsClientId=self.client_id)
         W, H = self.K.width, self.K.height
+        win = self._board_window(vehicle_pos, vehicle_quat, target) if self._window else None
+        if win is not None and win[2] * win[3] == 0:  # the board is outside the image
+            self.windowed_frames += 1
+            return self._effects.apply(np.full((H, W), self._background, np.uint8))
+        proj = self._proj if win is None else self._projection_matrix(0.01, 100.0, win)
+        w, h = (W, H) if win is None else (win[2], win[3])
         _, _, rgba, _, seg = p.getCameraImage(
-            W, H, viewMatrix=self._view_matrix(vehicle_pos, vehicle_quat),
-            projectionMatrix=self._proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+            w, h, viewMatrix=self._view_matrix(vehicle_pos, vehicle_quat),
+            projectionMatrix=proj, renderer=p.ER_TINY_RENDERER, shadow=0,
             lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
             physicsClientId=self.client_id)
-        rgba = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)
-        seg = np.asarray(seg).reshape(H, W)
-        img = np.where(seg == self.body_id, rgba[:, :, 0], np.uint8(self._background)).astype(np.uint8)
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
+        seg = np.asarray(seg).reshape(h, w)
+        part = np.where(seg == self.body_id, rgba[:, :, 0], np.uint8(self._background)).astype(np.uint8)
+        if win is None:
+            img = part
+        else:
+            self.windowed_frames += 1
+            img = np.full((H, W), self._background, np.uint8)
+            img[win[1]:win[1] + h, win[0]:win[0] + w] = part
         return self._effects.apply(img)
+
+    def _board_window(self, vehicle_pos, vehicle_quat, target: TargetState) -> tuple[int, int, int, int] | None:
+        """(col0, row0, width, height) of the image window holding the projected board (+ margin),
+        clipped to the image; None when the board reaches behind the camera (render it all)."""
+        G = board_plane_homography(vehicle_pos, vehicle_quat, self.R_BC, self.K, target)
+        pts = self._outline @ G.T
+        z = pts[:, 2]
+        if z.min() <= NEAR_M:
+            return None
+        cols, rows = pts[:, 0] / z, pts[:, 1] / z
+        m = self.WINDOW_MARGIN_PX
+        W, H = self.K.width, self.K.height
+        c0 = max(0, int(math.floor(cols.min())) - m)
+        c1 = min(W, int(math.ceil(cols.max())) + m + 1)
+        r0 = max(0, int(math.floor(rows.min())) - m)
+        r1 = min(H, int(math.ceil(rows.max())) + m + 1)
+        return (c0, r0, max(0, c1 - c0), max(0, r1 - r0))
 
     def close(self) -> None:
         """Remove the board body and its temporary mesh files (the client stays connected)."""

@@ -247,6 +247,15 @@ class RigidBodySim:
                 euler=euler_from_quat(q), omega_B=omega_body_from_world(q, omega_w))
         return self._state_cache
 
+    def velocity(self) -> Vec3:
+        """d' [m/s] NED now, without building the whole :meth:`state` (the same floats)."""
+        vel = self._velocity()[0]
+        return (float(vel[0]), float(vel[1]), float(vel[2]))
+
+    def quat(self) -> Quat:
+        """Attitude q (w, x, y, z) body -> NED now, without building the whole :meth:`state`."""
+        return self._pose()[1]
+
     def ground_contact(self) -> Contact | None:
         """The ongoing ground contact (as measured when it began), or None while airborne."""
         return self._contact

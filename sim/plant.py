@@ -77,6 +77,8 @@ class Plant:
         self._inputs_for: int = -1
         self._wind: WindSample | None = None
         self._drag: Vec3 = (0.0, 0.0, 0.0)
+        self._visibility = None   # sim.camera.MarkerVisibility, built on first use
+        self._intrinsics = None
 
     # ---------------------------------------------------------------- time and state
 
@@ -108,7 +110,7 @@ class Plant:
             wind = self._wind_model.sample(self.t)
             self._wind = wind
             self._drag = tuple(float(f) for f in self._drag_force(
-                self._sim.state().vel, wind.wind, self.scenario.vehicle, self.scenario.wind.rho))
+                self._sim.velocity(), wind.wind, self.scenario.vehicle, self.scenario.wind.rho))
             self._inputs_for = n
 
     def wind(self) -> WindSample:
@@ -169,7 +171,7 @@ class Plant:
         self._last_contact = contact
         self.on_ground = contact is not None
         if not self.crashed:
-            tilt = tilt_of(self._sim.state().quat)
+            tilt = tilt_of(self._sim.quat())
             if tilt > v.crash_tilt:
                 self._crash(f"tilt {tilt:.2f} rad > crash_tilt {v.crash_tilt} rad at t = {self.t:.3f} s")
 
@@ -190,14 +192,18 @@ class Plant:
 
     def intrinsics(self):
         """Pinhole intrinsics of the scenario's camera (sim.camera.intrinsics)."""
-        from sim.camera import intrinsics
-        return intrinsics(self.scenario.camera)
+        if self._intrinsics is None:
+            from sim.camera import intrinsics
+            self._intrinsics = intrinsics(self.scenario.camera)
+        return self._intrinsics
 
     def markers_in_view(self) -> int:
         """How many of the board's four markers the camera sees completely at :attr:`t`."""
-        from sim.camera import markers_in_view
+        if self._visibility is None:
+            from sim.camera import MarkerVisibility
+            self._visibility = MarkerVisibility(self.scenario.camera, self.scenario.target)
         s = self.state()
-        return markers_in_view(s.pos, s.quat, self.target(), self.scenario.camera, self.scenario.target)
+        return self._visibility.count(s.pos, s.quat, self.target())
 
     # ---------------------------------------------------------------- lifetime
 
