@@ -29,6 +29,7 @@ from typing import Callable
 from autopilot import lockstep as ls
 from autopilot.core import AutopilotCore
 from autopilot.mavlink_endpoint import MavlinkEndpoint, UdpLink, load_signing_key
+from autopilot.stage_timer import OFF, StageTimer
 from autopilot.tlog import TlogWriter
 from flightcore import wire
 from flightcore.config import Scenario, dump_scenario, load_scenario
@@ -49,6 +50,7 @@ class PlantOptions:
     duration : None = scenario.duration [s of sim time]. renderer : None = the scenario's
     camera.renderer, "none" = no camera (no frames published).
     max_wall_s : stop after this much wall time (tests), None = never.
+    stage_stats : write per-stage wall-time sums (JSON) here at the end (benchmarks/bench_e2e.py).
     """
 
     mavlink: str = f"udpout:127.0.0.1:{wire.COMPANION_PORT}"
@@ -62,6 +64,7 @@ class PlantOptions:
     duration: float | None = None
     renderer: str | None = None
     max_wall_s: float | None = None
+    stage_stats: Path | None = None
 
 
 @dataclass
@@ -104,6 +107,9 @@ class PlantLoop:
         self.frames = 0
         self.lockstep_timeouts = 0
         self.lockstep_waits = 0
+        self.released_ms: int | None = None   # lockstep: companion messages handled up to this stamp
+        self.stages = StageTimer() if opts.stage_stats is not None else OFF
+        self.held_until_wall: float | None = None   # end of the --wait-for-companion hold
 
     # truth -------------------------------------------------------------------------
 
@@ -135,8 +141,20 @@ class PlantLoop:
 
     # MAVLink input -----------------------------------------------------------------------
 
-    def poll(self, timeout_s: float = 0.0) -> None:
-        self.endpoint.poll(timeout_s)
+    def poll(self, timeout_s: float = 0.0, release_ms: int | None = None) -> None:
+        """Read MAVLink; handle it up to the setpoint stamped ``release_ms`` (None: everything).
+
+        Deterministic lockstep (lockstep with --wait-for-companion, as ``skyservo run`` and
+        compose start the plant), while the companion streams: what it sent for frame k is
+        handled only in the wait at t_{k+1} (``release_ms`` = round(t_k ms)); the other polls
+        pass the stamp already released, so a datagram that races the loop is handled at the
+        same simulation time in every run. Otherwise everything is handled at once.
+        """
+        if release_ms is not None and (self.cfg.realtime or not self.cfg.wait_for_companion
+                                       or not ls.companion_streaming(self.last_setpoint_wall, self.clock(),
+                                                                     self.cfg.streaming_window_s)):
+            release_ms = None
+        self.endpoint.poll(timeout_s, release_ms)
         for sp in self.core.drain_received():
             self.last_setpoint_wall = self.clock()
             if self.latest_stamp_ms is None or sp.stamp_ms > self.latest_stamp_ms:
@@ -158,15 +176,20 @@ class PlantLoop:
     def publish_frame(self, t: float, seq: int) -> None:
         if self.publisher is None:
             return
+        st = self.stages
+        st.lap("telemetry")
         stamp_us = int(round(t * 1e6))
         tg = self.plant.target()
         self.publisher.publish_target(stamp_us, (*tg.pos, *tg.vel, *tg.acc, tg.yaw, tg.yaw_rate))
+        st.lap("zenoh_publish")
         img = self.plant.render()
+        st.lap("render")
         k = self.plant.intrinsics()
         enc = "mono8" if img.ndim == 2 else "bgr8"
         hdr = wire.FrameHeader(seq, stamp_us, int(k.width), int(k.height), enc, float(k.fx), float(k.fy),
                                float(k.cx), float(k.cy))
         self.publisher.publish_frame(hdr, img)
+        st.lap("zenoh_publish")
         self.publish_wall[ls.stamp_ms(t)] = self.clock()
         while len(self.publish_wall) > 200:
             self.publish_wall.popitem(last=False)
@@ -187,7 +210,8 @@ class PlantLoop:
         inner_dt = 1.0 / r.inner_hz
         duration = self.opts.duration if self.opts.duration is not None else sc.duration
         n_total = int(round(duration * r.physics_hz))
-        wall0 = self.clock()
+        st = self.stages
+        wall0 = self._wall0 = self.clock()
         anchor: ls.PaceAnchor | None = None
         thrust, torque = 0.0, (0.0, 0.0, 0.0)
         awaited: int | None = None
@@ -196,6 +220,8 @@ class PlantLoop:
                  "realtime" if self.cfg.realtime else "lockstep",
                  "waiting for the companion" if self.cfg.wait_for_companion else "starting",
                  core.pers.name, duration)
+        if self.cfg.wait_for_companion and not self._wait_for_link(stop):
+            return self._result(EXIT_OK, "stopped", plant.t)
         while True:
             if stop.is_set():
                 return self._result(EXIT_OK, "stopped", plant.t)
@@ -206,24 +232,32 @@ class PlantLoop:
                 t = i * dt
                 state = plant.state()
                 core.t, core.state = t, state
-                self.poll()
+                self.poll(release_ms=self.released_ms)
+                st.lap("mavlink_rx")
                 if inner_tick:
                     self.report(core.update_modes(state, t, bool(plant.on_ground)))
+                    st.lap("modes")
                 ep.send_due(core.snapshot())
+                st.lap("telemetry")
                 if frame_tick:
                     self.publish_frame(t, i // n_frame)
                     if i >= n_total:
                         return self._result(EXIT_OK, "duration reached", t)
                     if not self._wait_for_setpoint(t, i // n_frame, awaited, stop):
                         return self._result(EXIT_OK, "stopped", t)
+                    st.lap("lockstep_wait")
                     core.activate(None if self.cfg.realtime else awaited)
                     awaited = ls.stamp_ms(t)
                     anchor = self._pace(anchor, t, stop)
+                    st.lap("pace")
+                    st.frame()
                 elif self.cfg.realtime:
                     core.activate(None)
                 if inner_tick:
                     thrust, torque = core.control(state, inner_dt)
+                    st.lap("inner_loop")
             plant.step(thrust, torque)
+            st.lap("physics")
             i += 1
             if plant.crashed:
                 core.t, core.state = plant.t, plant.state()
@@ -233,19 +267,40 @@ class PlantLoop:
                 ep.send_truth_now(core.snapshot())
                 return self._result(EXIT_CRASH, msg, plant.t)
 
+    def _wait_for_link(self, stop: threading.Event) -> bool:
+        """--wait-for-companion: before anything of t = 0 goes out, wait (heartbeats at 1 Hz of
+        wall time) until the companion link has delivered a message, so the companion hears
+        the t = 0 telemetry (ATTITUDE, LOCAL_POSITION_NED) that belongs to frame 0 in every run.
+        False if stopped meanwhile."""
+        ep = self.endpoint
+        while not ep.rx_by_link[0]:
+            if stop.is_set():
+                return False
+            if self.opts.max_wall_s is not None and self.clock() - self._wall0 > self.opts.max_wall_s:
+                return True
+            ep.keepalive(self.core.snapshot())
+            self.poll(0.005)
+        return True
+
     def _wait_for_setpoint(self, t: float, k: int, awaited: int | None, stop: threading.Event) -> bool:
         """Lockstep wait before stepping past t (DESIGN §4); False if stopped meanwhile."""
         wait_start = None
         last_republish = self.clock()
         matched = self.publisher.matching if self.publisher is not None else False
+        self.poll(release_ms=awaited)  # frame k-1's messages may be here already (held since)
         while True:
             now = self.clock()
             d = ls.decide(self.cfg, awaited_ms=awaited, latest_stamp_ms=self.latest_stamp_ms,
                           last_setpoint_wall=self.last_setpoint_wall, now_wall=now,
                           wait_started_wall=wait_start)
             if d is ls.Decision.STEP:
+                if self.held_until_wall is None:
+                    self.held_until_wall = now
+                    self.stages.start()   # the hold at t = 0 is not part of the loop's cost
                 if wait_start is not None and (self.latest_stamp_ms is None or self.latest_stamp_ms < awaited):
                     self.lockstep_timeouts += 1  # timed out, or the companion stopped streaming
+                    self.poll()                  # nothing is held back past a missed setpoint
+                self.released_ms = awaited
                 return True
             if stop.is_set():
                 return False
@@ -258,7 +313,7 @@ class PlantLoop:
                     self.publish_frame(t, k)  # a companion that just subscribed gets frame 0 now
                     last_republish = now
                 matched = matching
-            self.poll(0.002)
+            self.poll(0.002, release_ms=awaited)
             self.endpoint.keepalive(self.core.snapshot())
 
     def _pace(self, anchor: ls.PaceAnchor | None, t: float, stop: threading.Event) -> ls.PaceAnchor | None:
@@ -271,11 +326,14 @@ class PlantLoop:
             remaining = end - self.clock()
             if remaining <= 0:
                 break
-            self.poll(min(remaining, 0.05))
+            self.poll(min(remaining, 0.05), release_ms=self.released_ms)
             self.endpoint.keepalive(self.core.snapshot())
         return anchor
 
     def _result(self, code: int, reason: str, t: float) -> PlantResult:
+        if self.opts.stage_stats is not None and self.stages.enabled:
+            self.stages.write(self.opts.stage_stats, sim_s=t, lockstep_waits=self.lockstep_waits,
+                              lockstep_timeouts=self.lockstep_timeouts)
         c = self.endpoint.counters
         return PlantResult(code, reason, t, self.frames, dict(vars(c)), self.lockstep_timeouts)
 
@@ -376,6 +434,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     p.add_argument("--renderer", choices=("fast", "pybullet", "none"), default=None,
                    help="camera renderer (default: the scenario's; none = no frames)")
+    p.add_argument("--stage-stats", type=Path, default=None, metavar="FILE",
+                   help="write per-stage wall-time sums of the loop here (JSON; benchmarks/bench_e2e.py)")
+    p.add_argument("--cv-threads", type=int, default=1, metavar="N",
+                   help="OpenCV worker threads (default 1: in lockstep the other process has the other core; "
+                        "0 = OpenCV's default)")
+
+
+def _set_cv_threads(n: int | None) -> None:
+    """OpenCV's worker threads for this process (a process-wide setting, so only the CLI sets it)."""
+    if n is None or n == 0:
+        return
+    if n < 0:
+        raise ConfigError(f"--cv-threads {n}: must be >= 0")
+    import cv2
+
+    cv2.setNumThreads(n)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -388,6 +462,7 @@ def main(args: argparse.Namespace) -> int:
     if root.level > logging.INFO or root.level == logging.NOTSET:
         root.setLevel(logging.INFO)
     try:
+        _set_cv_threads(getattr(args, "cv_threads", 1))
         scenario = load_scenario(args.scenario, args.set)
         key = None
         if args.signing_key:
@@ -402,7 +477,7 @@ def main(args: argparse.Namespace) -> int:
             zenoh_listen=None if args.zenoh_listen in (None, "", "none") else args.zenoh_listen,
             realtime=args.realtime, wait_for_companion=args.wait_for_companion,
             personality=args.personality, signing_key=key, out=out, duration=args.duration,
-            renderer=args.renderer)
+            renderer=args.renderer, stage_stats=args.stage_stats)
         stop = threading.Event()
         got: list[int] = []
 

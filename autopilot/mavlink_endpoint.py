@@ -19,6 +19,7 @@ import math
 import select
 import socket
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -72,6 +73,8 @@ STREAM_ORDER = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                 M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_SYSTEM_TIME,
                 M.MAVLINK_MSG_ID_HOME_POSITION)
 WALL_KEEPALIVE_S = 1.0
+MAX_DEFERRED = 1024         # messages held for a later release at most (then all are handled)
+_SET_ATTITUDE_TARGET = M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 STATUSTEXT_REPEAT_S = 1.0   # an identical STATUSTEXT is not repeated within this much wall time
 
 # MAVFTP opcodes / errors (mavlink-devguide en/services/ftp.md)
@@ -334,6 +337,8 @@ class MavlinkEndpoint:
         self._last_text: dict[str, float] = {}
         self.statustext_suppressed = 0
         self._t = 0.0
+        self._deferred: deque = deque()   # (codec, message) parsed, not yet handled (see poll)
+        self.rx_by_link = [0] * len(self.codecs)   # valid messages handled per link
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": lambda m, c: None,
             "COMMAND_LONG": self._on_command_long,
@@ -512,32 +517,62 @@ class MavlinkEndpoint:
 
     # ---------------------------------------------------------------- receiving
 
-    def poll(self, timeout_s: float = 0.0) -> int:
-        """Read and handle everything waiting on the links (wait up to ``timeout_s`` for the
-        first datagram). Returns the number of valid messages handled."""
+    def poll(self, timeout_s: float = 0.0, release_ms: int | None = None) -> int:
+        """Read everything waiting on the links (wait up to ``timeout_s`` for the first
+        datagram) and handle it. Returns the number of valid messages handled.
+
+        release_ms None: handle every message now. An integer (lockstep): handle messages in
+        arrival order up to and including the last SET_ATTITUDE_TARGET stamped <= release_ms
+        (or more than 1 s ahead of it: not a frame stamp); hold the rest for a later poll. The
+        plant thereby handles what the companion sent for frame k (mode requests, then the
+        setpoint) at one fixed point of simulation time however the datagrams race the loop.
+        """
         if timeout_s > 0:
             try:
                 select.select([c.link for c in self.codecs], [], [], timeout_s)
             except (OSError, ValueError):
                 pass
-        n = 0
+        pending = self._deferred
         for c in self.codecs:
             for data in c.link.recv():
-                n += self.feed(c, data)
+                for m in self._parse(c, data):
+                    pending.append((c, m))
+        if not pending:
+            return 0
+        if release_ms is None or len(pending) > MAX_DEFERRED:
+            count = len(pending)
+        else:
+            count = 0
+            for i, (_, m) in enumerate(pending):
+                if m.get_msgId() == _SET_ATTITUDE_TARGET:
+                    stamp = getattr(m, "time_boot_ms", None)
+                    if isinstance(stamp, int) and (stamp <= release_ms or stamp > release_ms + 1000):
+                        count = i + 1
+        n = 0
+        for _ in range(count):
+            c, m = pending.popleft()
+            n += self._dispatch(c, m)
         return n
 
-    def feed(self, codec: _LinkCodec, data: bytes) -> int:
-        """Parse one datagram's bytes on a link and dispatch the messages; never raises."""
-        n = 0
+    @property
+    def deferred(self) -> int:
+        """Messages parsed and held for a later :meth:`poll` release."""
+        return len(self._deferred)
+
+    def _parse(self, codec: _LinkCodec, data: bytes) -> list:
         try:
-            msgs = codec.mav.parse_buffer(data) or []
+            return codec.mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink internal error on garbage: count, reset the parser
             self.counters.rx_bad += 1
             codec.mav.buf = bytearray()
             codec.mav.buf_index = 0
             log.debug("parser error %s", exc)
-            return 0
-        for m in msgs:
+            return []
+
+    def feed(self, codec: _LinkCodec, data: bytes) -> int:
+        """Parse one datagram's bytes on a link and dispatch the messages; never raises."""
+        n = 0
+        for m in self._parse(codec, data):
             n += self._dispatch(codec, m)
         return n
 
@@ -559,6 +594,7 @@ class MavlinkEndpoint:
             self.tlog.write(m.get_msgbuf(), self.clock())
         handler = self._handlers.get(mtype)
         self.counters.rx_messages += 1
+        self.rx_by_link[codec.index] += 1
         if handler is None:
             return 1
         try:

@@ -46,6 +46,7 @@ from companion.attitude_buffer import AttitudeHistory, AttitudeSample, History
 from companion.calibration import Calibration, load_calibration
 from companion.camera_sources import DEFAULT_ZENOH_CONNECT, CameraSource, Frame, open_camera, open_zenoh
 from companion.offboard import LinkConfig, OffboardClient, check_guided_options, load_signing_key
+from companion.stage_timer import OFF, StageTimer
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,7 @@ class CompanionOptions:
     heartbeat_timeout_s : give up waiting for the first autopilot heartbeat (0 = wait forever).
     camera_timeout_s : a camera that delivers no frame for this long is an error.
     hold_on_exit : ask for hold when the run ends while commanding (not in dry run).
+    stage_stats : write per-stage wall-time sums (JSON) here at the end (benchmarks/bench_e2e.py).
     """
 
     scenario: Scenario = field(default_factory=Scenario)
@@ -82,6 +84,7 @@ class CompanionOptions:
     heartbeat_timeout_s: float = 60.0
     camera_timeout_s: float = 5.0
     hold_on_exit: bool = True
+    stage_stats: Path | None = None
 
 
 @dataclass
@@ -116,6 +119,7 @@ class ZenohTargetFeed:
 
     def __init__(self, session: Any, key: str = wire.target_key(), keep: int = 64) -> None:
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
         self._by_stamp: dict[int, tuple[float, ...]] = {}
         self._keep = keep
         self.rejected = 0
@@ -133,6 +137,12 @@ class ZenohTargetFeed:
             if len(self._by_stamp) > self._keep:
                 for k in sorted(self._by_stamp)[: len(self._by_stamp) - self._keep]:
                     del self._by_stamp[k]
+            self._arrived.notify_all()
+
+    def wait_for(self, stamp_us: int, timeout_s: float) -> bool:
+        """Block until a sample stamped at or after stamp_us is there (at most timeout_s of wall time)."""
+        with self._lock:
+            return self._arrived.wait_for(lambda: any(k >= stamp_us for k in self._by_stamp), timeout_s)
 
     def at(self, stamp_us: int) -> tuple[float, ...] | None:
         """The sample stamped exactly stamp_us, else the newest one not after it, else None."""
@@ -194,6 +204,7 @@ class Companion:
             camera.clock if camera.clock != "auto" else "auto")
         self.abort: str | None = None
         self._warned: set[str] = set()
+        self.stages = StageTimer() if opts.stage_stats is not None else OFF
         self._reset_run_state()
 
     def _reset_run_state(self) -> None:
@@ -205,6 +216,7 @@ class Companion:
         self.zeta_ddot_model = None
         self.prev_psi: float | None = None
         self.prev_stamp_us: int | None = None
+        self.last_detection = None
         self.last_sp: tuple[float, float, float, float] | None = None
         self.last_kappa: tuple[float, float, float, float] = (math.nan,) * 4
         self.waiting_for = ""
@@ -242,10 +254,15 @@ class Companion:
     def next_frame(self, stop: threading.Event) -> Frame | None:
         """The next frame, pumping MAVLink while waiting; None at the end of the stream or on stop."""
         waited = 0.0
+        st = self.stages
         while not stop.is_set():
+            st.lap("setpoint_to_next_frame")
             self.pump()
+            st.lap("mavlink_rx")
             try:
-                return self.camera.read(POLL_SLICE_S)
+                frame = self.camera.read(POLL_SLICE_S)
+                st.lap("wait_frame")
+                return frame
             except CameraError as exc:
                 waited += POLL_SLICE_S
                 if waited >= self.opts.camera_timeout_s:
@@ -270,13 +287,7 @@ class Companion:
         if self.frame_clock == "replay":
             return self.attitude.latest()
         if self.frame_clock == "autopilot":
-            deadline = time.monotonic() + ATTITUDE_WAIT_S
-            while True:  # the plant sends ATTITUDE(t_k) before frame k; UDP may trail zenoh a little
-                latest = self.attitude.latest()
-                if (latest is not None and latest.t >= t - 5e-4) or time.monotonic() >= deadline:
-                    break
-                time.sleep(0.001)
-                self.pump()
+            self._wait_for(lambda: (s := self.attitude.latest()) is not None and s.t >= t - 5e-4)
         sample = self.attitude.at(t, max_gap_s=0.1)
         if sample is None:
             sample = self.attitude.latest()
@@ -284,6 +295,37 @@ class Companion:
                 self.warn_once("att_gap", "no ATTITUDE near frame time %.3f s (latest %.3f s): using the latest",
                                t, sample.t)
         return sample
+
+    def _wait_for(self, ready: Any) -> bool:
+        """Pump MAVLink until ready() (at most ATTITUDE_WAIT_S of wall time); True if ready.
+
+        The plant sends the telemetry of t_k (ATTITUDE, LOCAL_POSITION_NED) before frame k, but
+        the datagrams may trail the zenoh frame a little; in lockstep the frame must be computed
+        from exactly that telemetry, or two runs could differ.
+        """
+        deadline = time.monotonic() + ATTITUDE_WAIT_S
+        while not ready():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return False
+            self.client.wait_readable(remaining)  # wakes as soon as a datagram is there
+            self.pump()
+        return True
+
+    def _velocity_at(self, t: float) -> tuple[float, ...] | None:
+        """LOCAL_POSITION_NED velocity at frame time t (waits for the frame's sample on the
+        autopilot clock when the plant streams it at least at the frame rate)."""
+        if self.frame_clock == "autopilot" and self.sc.autopilot.position_hz >= self.sc.rates.outer_hz:
+            self._wait_for(lambda: (s := self.velocity.latest()) is not None and s[0] >= t - 5e-4)
+        return self.velocity.at(t, max_gap_s=0.1)
+
+    def _target_at(self, stamp_us: int) -> tuple[float, ...] | None:
+        """Target truth at the frame stamp; on the autopilot clock waits (bounded) for the sample
+        published with the frame (another zenoh key, so it may arrive just after it)."""
+        wait = getattr(self.target, "wait_for", None)
+        if self.frame_clock == "autopilot" and wait is not None:
+            wait(stamp_us, ATTITUDE_WAIT_S)
+        return self.target.at(stamp_us)
 
     def _intrinsics(self, frame: Frame) -> tuple[float, float, float, float]:
         cal = self.opts.calibration
@@ -317,13 +359,20 @@ class Companion:
         dt = (frame.stamp_us - self.prev_stamp_us) * 1e-6 if self.prev_stamp_us is not None else 1.0 / sc.rates.outer_hz
         self.prev_stamp_us = frame.stamp_us
 
+        st = self.stages
+        st.lap("frame_misc")
         att = self._attitude_at(t)
+        st.lap("wait_attitude")
         if att is None:
             self.warn_once("no_att", "no ATTITUDE from the autopilot yet: hovering level, no features")
         roll, pitch, yaw = (att.roll, att.pitch, att.yaw) if att is not None else (0.0, 0.0, 0.0)
         psi_dot = euler_rates(roll, pitch, att.rollspeed, att.pitchspeed, att.yawspeed)[2] if att else 0.0
 
-        det = self.detector.detect(frame.image)
+        # Search around the last frame's markers; the detector falls back to the whole frame
+        # whenever that region misses one.
+        det = self.detector.detect_tracked(frame.image, self.last_detection)
+        self.last_detection = det
+        st.lap("detection")
         feats = None
         points = None
         if det.count == 4 and att is not None:
@@ -351,14 +400,15 @@ class Companion:
             elif self.target is None:
                 self.warn_once("truth", "target_motion = truth but no target truth feed: not tracking")
             else:
-                tgt = self.target.at(frame.stamp_us)
-                vel = self.velocity.at(t, max_gap_s=0.1)
+                tgt = self._target_at(frame.stamp_us)
+                vel = self._velocity_at(t)
                 if tgt is None or vel is None:
                     self.warn_once("truth", "truth target motion: no %s yet; hovering",
                                    "target truth" if tgt is None else "LOCAL_POSITION_NED")
                 else:
                     motion = relative_motion_truth(vel, yaw, psi_dot, tgt[3:6], tgt[6:9], tgt[10], 0.0)
 
+        st.lap("features_motion")
         before = self.engage.phase
         self.engage, dec = eng.engage_step(self.engage, eng.EngageInputs(t, visible and motion is not None,
                                                                          self.client.view(), self.abort), self.params)
@@ -390,6 +440,7 @@ class Companion:
                 out = None
                 self.abort = f"outer loop failed at t={t:.3f} s: {exc}"
                 log.error("%s", self.abort)
+        st.lap("engage_law")
         if law_ok:
             sp = (r_d, p_d, out.yaw_d, thrust)
             self.last_kappa = (*motion.kappa, motion.kappa_psi)
@@ -408,8 +459,11 @@ class Companion:
             self.client.arm()
         self._send_setpoint(frame, sp)
         proc_ms = (time.monotonic() - frame.received_s) * 1e3
+        st.lap("mavlink_setpoint")
         self.summary.proc_ms.append(proc_ms)
         self._send_signals(frame, t, feats, out, sp, det.count, proc_ms)
+        st.lap("mavlink_signals")
+        st.frame()
 
     def _send_setpoint(self, frame: Frame, sp: tuple[float, float, float, float]) -> None:
         from companion.setpoint import attitude_quaternion, thrust_normalised
@@ -475,16 +529,21 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
     own_camera = camera is None
     comp: Companion | None = None
     try:
-        # The camera first: a missing one is an error within seconds, autopilot or not.
+        # The camera first: a missing one is an error within seconds, autopilot or not. The target
+        # truth key is subscribed before the camera key, so a publisher that sees the camera
+        # subscriber (and sends frame 0 with its target sample) already sees the target one.
+        truth = target is None and opts.scenario.outer.target_motion == "truth"
         if camera is None:
-            needs_zenoh = opts.camera.startswith("zenoh:") or opts.scenario.outer.target_motion == "truth"
+            needs_zenoh = opts.camera.startswith("zenoh:") or truth
             if needs_zenoh:
                 session = open_zenoh(connect=opts.zenoh_connect)
+            if truth:
+                target = ZenohTargetFeed(session)
             live = not (opts.camera.startswith("zenoh:") or opts.camera.startswith("file:"))
             camera = open_camera(opts.camera, zenoh_connect=opts.zenoh_connect, session=session,
                                  pace=opts.camera.startswith("file:"), latest_only=live)
             log.info("camera %s open", camera.name)
-        if target is None and opts.scenario.outer.target_motion == "truth":
+        if target is None and truth:
             if session is None:
                 session = open_zenoh(connect=opts.zenoh_connect)
             target = ZenohTargetFeed(session)
@@ -511,6 +570,7 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
                 break
             if t_first is None:
                 t_first = frame.stamp_us * 1e-6
+                comp.stages.start()  # waiting for the plant's first frame is not loop time
             if opts.duration_s is not None and frame.stamp_us * 1e-6 - t_first >= opts.duration_s:
                 summary.reason = "duration reached"
                 break
@@ -535,6 +595,10 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
                     client.poll()
                     time.sleep(0.005)
             stats = summary.proc_stats()
+            if opts.stage_stats is not None and comp.stages.enabled:
+                comp.stages.write(opts.stage_stats, roi_hits=comp.detector.roi_hits,
+                                  roi_fallbacks=comp.detector.roi_fallbacks, mavlink_skipped=client.skipped,
+                                  **{f"frame_to_setpoint_ms_{k}": v for k, v in stats.items()})
             if stats:
                 log.info("processing time per frame: median %.2f ms, p99 %.2f ms, max %.2f ms over %d frames",
                          stats["median"], stats["p99"], stats["max"], len(summary.proc_ms))
@@ -587,6 +651,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="give up if no autopilot heartbeat arrives within S seconds (0 = wait forever)")
     p.add_argument("--camera-timeout", type=float, default=5.0, metavar="S",
                    help="a camera silent for S seconds is an error (default: %(default)s)")
+    p.add_argument("--stage-stats", type=Path, default=None, metavar="FILE",
+                   help="write per-stage wall-time sums of the frame loop here (JSON; benchmarks/bench_e2e.py)")
+    p.add_argument("--cv-threads", type=int, default=1, metavar="N",
+                   help="OpenCV worker threads (default 1: in lockstep the other process has the other core; "
+                        "0 = OpenCV's default)")
 
 
 def options_from_args(args: argparse.Namespace) -> CompanionOptions:
@@ -605,10 +674,23 @@ def options_from_args(args: argparse.Namespace) -> CompanionOptions:
                             calibration=cal, autopilot=args.autopilot,
                             arm=args.arm, dry_run=args.dry_run, signing_key=key, out=args.out,
                             duration_s=args.duration, frame_clock=args.frame_clock,
-                            heartbeat_timeout_s=args.heartbeat_timeout, camera_timeout_s=args.camera_timeout)
+                            heartbeat_timeout_s=args.heartbeat_timeout, camera_timeout_s=args.camera_timeout,
+                            stage_stats=getattr(args, "stage_stats", None))
+
+
+def _set_cv_threads(n: int | None) -> None:
+    """OpenCV's worker threads for this process (a process-wide setting, so only the CLI sets it)."""
+    if n is None or n == 0:
+        return
+    if n < 0:
+        raise ConfigError(f"--cv-threads {n}: must be >= 0")
+    import cv2
+
+    cv2.setNumThreads(n)
 
 
 def main(args: argparse.Namespace) -> int:
+    _set_cv_threads(getattr(args, "cv_threads", 1))
     opts = options_from_args(args)
 
     def _term(signum: int, _frame: Any) -> None:
