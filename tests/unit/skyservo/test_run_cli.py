@@ -85,6 +85,15 @@ def test_bad_input_is_a_config_error_naming_it(argv, needle):
     assert needle in str(exc.value)
 
 
+def test_a_bad_key_exits_2_before_anything_starts(tmp_path, capsys):
+    from skyservo import cli
+
+    out = tmp_path / "never"
+    assert cli.main(["run", "--set", "wind.no_such_key=1", "--out", str(out)]) == run.EXIT_CONFIG == 2
+    assert "no_such_key" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_bad_choices_are_refused_by_the_parser(capsys):
     for argv in (("--renderer", "opengl"), ("--personality", "betaflight"), ("--target-motion", "guess")):
         with pytest.raises(SystemExit) as exc:
@@ -230,6 +239,24 @@ def test_sigterm_is_an_interruption_with_exit_code_143():
         run._on_sigterm(15, None)
     assert exc.value.exit_code == run.EXIT_TERMINATED == 128 + 15
     assert getattr(KeyboardInterrupt(), "exit_code", run.EXIT_INTERRUPTED) == 128 + 2
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_the_failsafe_text_matches_what_the_autopilot_says_on_setpoint_loss(paper, personality):
+    """run ends its grace period on the plant's own failsafe event text (autopilot/modes.py)."""
+    from autopilot import modes
+
+    pers, ap = modes.personality(personality), paper.autopilot
+    ms = dataclasses.replace(modes.initial_mode_state(pers, armed=True), mode=pers.offboard_mode)
+    ms = modes.on_setpoint(ms, 10.0, ap)
+    texts = []
+    for k in range(1, 400):   # 10 ms ticks for 4 s without setpoints
+        ms, events = modes.tick(ms, 10.0 + 0.01 * k, ap, pers)
+        texts += [e.text for e in events]
+    assert len(texts) == 1 and run.FAILSAFE_TEXT.match(texts[0]), texts
+    assert not run.FAILSAFE_TEXT.match("mode OFFBOARD") and not run.FAILSAFE_TEXT.match("Guided: setpoints resumed")
+    assert run.failsafe_grace_s(dataclasses.replace(paper, autopilot=dataclasses.replace(ap, personality=personality))) \
+        > (ap.offboard_loss_timeout if personality == "px4" else ap.guided_timeout) + 1.0
 
 
 def test_run_result_unpacks_as_code_and_metrics():
