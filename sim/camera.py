@@ -310,13 +310,22 @@ class PyBulletRenderer:
     #: Pixels added around the projected board outline when only that window is rendered.
     WINDOW_MARGIN_PX = 2
 
-    def __init__(self, client_id: int, cam: CameraParams, tp: TargetParams, window: bool = True):
-        """window : render only the image window the board covers (TinyRenderer's cost follows
-        the image size, DESIGN §6) and fill the rest with the background grey."""
+    def __init__(self, client_id: int | None, cam: CameraParams, tp: TargetParams, window: bool = True,
+                 workers: int = 1):
+        """window : render only the image window the board covers and fill the rest with the
+        background grey. workers : render that window in this many horizontal bands at once
+        (band 1 in ``client_id``, the others in helper DIRECT clients holding their own board on
+        worker threads; PyBullet releases the GIL while it renders). The image is the same.
+        client_id None: the renderer opens (and closes) a DIRECT client of its own, holding only
+        the board; a physics client's collision-only ground would be drawn too (TinyRenderer
+        draws collision shapes that have no visual shape) and z-fight with the board at z = 0."""
         import pybullet as p
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers = {workers!r} must be an integer >= 1")
 
         self._p = p
-        self.client_id = int(client_id)
+        self._own_client = client_id is None
+        self.client_id = int(p.connect(p.DIRECT) if client_id is None else client_id)
         self.cam = cam
         self.tp = tp
         self.K = intrinsics(cam)
@@ -337,6 +346,17 @@ class PyBulletRenderer:
                                          baseVisualShapeIndex=vis, basePosition=[0.0, 0.0, 0.0],
                                          physicsClientId=self.client_id)
         self._proj = self._projection_matrix(near=0.01, far=100.0)
+        self._helpers: list[tuple[int, int]] = []   # (client id, board body id)
+        self._pool = None
+        for _ in range(workers - 1):
+            cid = p.connect(p.DIRECT)
+            hv = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), meshScale=[1.0, 1.0, 1.0], physicsClientId=cid)
+            self._helpers.append((cid, p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1,
+                                                         baseVisualShapeIndex=hv, physicsClientId=cid)))
+        if self._helpers:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=len(self._helpers), thread_name_prefix="tinyrenderer")
 
     def _projection_matrix(self, near: float, far: float, window: tuple[int, int, int, int] | None = None
                            ) -> list[float]:
@@ -383,23 +403,38 @@ class PyBulletRenderer:
         if win is not None and win[2] * win[3] == 0:  # the board is outside the image
             self.windowed_frames += 1
             return self._effects.apply(np.full((H, W), self._background, np.uint8))
-        proj = self._proj if win is None else self._projection_matrix(0.01, 100.0, win)
-        w, h = (W, H) if win is None else (win[2], win[3])
+        view = self._view_matrix(vehicle_pos, vehicle_quat)
+        c0, r0, w, h = (0, 0, W, H) if win is None else win
+        n = min(1 + len(self._helpers), h)
+        edges = [r0 + (h * i) // n for i in range(n + 1)]
+        bands = [(c0, edges[i], w, edges[i + 1] - edges[i]) for i in range(n)]
+        for cid, body in self._helpers[:n - 1]:
+            p.resetBasePositionAndOrientation(body, [float(v) for v in target.pos], orn, physicsClientId=cid)
+        jobs = [self._pool.submit(self._render_band, view, band, cid, body)
+                for band, (cid, body) in zip(bands[1:], self._helpers)] if n > 1 else []
+        parts = [self._render_band(view, bands[0], self.client_id, self.body_id)] + [j.result() for j in jobs]
+        if win is None and n == 1:
+            img = parts[0]
+        else:
+            if win is not None:
+                self.windowed_frames += 1
+            img = np.full((H, W), self._background, np.uint8)
+            for (bc, br, bw, bh), part in zip(bands, parts):
+                img[br:br + bh, bc:bc + bw] = part
+        return self._effects.apply(img)
+
+    def _render_band(self, view: list[float], band: tuple[int, int, int, int], cid: int, body: int) -> np.ndarray:
+        """TinyRenderer image of one window (col0, row0, width, height) of the frame, mono8."""
+        p = self._p
+        full = band == (0, 0, self.K.width, self.K.height)
+        proj = self._proj if full else self._projection_matrix(0.01, 100.0, band)
+        w, h = band[2], band[3]
         _, _, rgba, _, seg = p.getCameraImage(
-            w, h, viewMatrix=self._view_matrix(vehicle_pos, vehicle_quat),
-            projectionMatrix=proj, renderer=p.ER_TINY_RENDERER, shadow=0,
-            lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0,
-            physicsClientId=self.client_id)
+            w, h, viewMatrix=view, projectionMatrix=proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+            lightAmbientCoeff=1.0, lightDiffuseCoeff=0.0, lightSpecularCoeff=0.0, physicsClientId=cid)
         rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
         seg = np.asarray(seg).reshape(h, w)
-        part = np.where(seg == self.body_id, rgba[:, :, 0], np.uint8(self._background)).astype(np.uint8)
-        if win is None:
-            img = part
-        else:
-            self.windowed_frames += 1
-            img = np.full((H, W), self._background, np.uint8)
-            img[win[1]:win[1] + h, win[0]:win[0] + w] = part
-        return self._effects.apply(img)
+        return np.where(seg == body, rgba[:, :, 0], np.uint8(self._background)).astype(np.uint8)
 
     def _board_window(self, vehicle_pos, vehicle_quat, target: TargetState) -> tuple[int, int, int, int] | None:
         """(col0, row0, width, height) of the image window holding the projected board (+ margin),
@@ -421,18 +456,27 @@ class PyBulletRenderer:
     def close(self) -> None:
         """Remove the board body and its temporary mesh files (the client stays connected)."""
         try:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+                self._pool = None
+            for cid, _ in self._helpers:
+                self._p.disconnect(physicsClientId=cid)
+            self._helpers = []
             if self._p.getConnectionInfo(self.client_id).get("isConnected"):
-                self._p.removeBody(self.body_id, physicsClientId=self.client_id)
+                if self._own_client:
+                    self._p.disconnect(physicsClientId=self.client_id)
+                else:
+                    self._p.removeBody(self.body_id, physicsClientId=self.client_id)
         finally:
             self._tmp.cleanup()
 
 
-def make_renderer(kind: str, cam: CameraParams, tp: TargetParams, client_id: int | None = None):
-    """Renderer by name: "fast" -> FastRenderer, "pybullet" -> PyBulletRenderer (needs client_id)."""
+def make_renderer(kind: str, cam: CameraParams, tp: TargetParams, client_id: int | None = None,
+                  workers: int = 1):
+    """Renderer by name: "fast" -> FastRenderer, "pybullet" -> PyBulletRenderer (in ``client_id``,
+    or None: a client of its own; ``workers`` bands rendered at once)."""
     if kind == "fast":
         return FastRenderer(cam, tp)
     if kind == "pybullet":
-        if client_id is None:
-            raise ValueError("renderer 'pybullet' needs a PyBullet client_id")
-        return PyBulletRenderer(client_id, cam, tp)
+        return PyBulletRenderer(client_id, cam, tp, workers=workers)
     raise ValueError(f"unknown renderer {kind!r} (choose 'fast' or 'pybullet')")

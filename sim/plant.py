@@ -31,6 +31,10 @@ from sim.physics import Contact, RigidBodySim, tilt_of
 log = logging.getLogger(__name__)
 
 
+#: TinyRenderer bands rendered at once (PyBullet renders without the GIL; the image is the same).
+PYBULLET_RENDER_WORKERS = 2
+
+
 def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
 
@@ -61,7 +65,10 @@ class Plant:
                 self._renderer = None
             else:
                 from sim.camera import make_renderer
-                self._renderer = make_renderer(kind, scenario.camera, scenario.target, self._sim.client_id)
+                # The pybullet renderer gets a client of its own: the physics client's ground plane
+                # (collision only) would be drawn by TinyRenderer and z-fight with the board.
+                self._renderer = make_renderer(kind, scenario.camera, scenario.target, None,
+                                               workers=PYBULLET_RENDER_WORKERS)
         except BaseException:
             self._sim.close()
             raise

@@ -62,3 +62,49 @@ def test_board_outside_the_image_gives_the_background(pair) -> None:
     img = win.render(vpos, quat_from_euler(0.0, 0.0, 0.0), tgt)
     assert (img == CAM.background).all() and win.windowed_frames == before + 1
     assert (full.render(vpos, quat_from_euler(0.0, 0.0, 0.0), tgt) == CAM.background).all()
+
+
+@pytest.mark.parametrize("pos, rpy, t", POSES)
+def test_banded_render_on_two_workers_equals_one_band(pair, pos, rpy, t) -> None:
+    win, _ = pair
+    cid = p.connect(p.DIRECT)
+    two = PyBulletRenderer(cid, CAM, TP, window=True, workers=2)
+    try:
+        tgt = target_state(t, TP)
+        vpos = (tgt.pos[0] + pos[0], tgt.pos[1] + pos[1], pos[2])
+        q = quat_from_euler(*rpy)
+        a, b = two.render(vpos, q, tgt), win.render(vpos, q, tgt)
+        # Exact band edges: measured identical, a few rounding pixels at most allowed.
+        assert np.count_nonzero(a != b) <= 0.001 * a.size
+    finally:
+        two.close()
+        p.disconnect(cid)
+    bad = p.connect(p.DIRECT)
+    try:
+        with pytest.raises(ValueError, match="workers"):
+            PyBulletRenderer(bad, CAM, TP, workers=0)
+    finally:
+        p.disconnect(bad)
+
+
+def test_own_client_holds_only_the_board_and_is_closed() -> None:
+    r = PyBulletRenderer(None, CAM, TP)
+    cid = r.client_id
+    assert p.getNumBodies(physicsClientId=cid) == 1
+    r.close()
+    assert not p.getConnectionInfo(cid)["isConnected"]
+
+
+def test_plant_pybullet_camera_sees_all_markers_at_the_start() -> None:
+    """The plant's physics client has a collision-only ground at z = 0; drawn by TinyRenderer it
+    z-fought with the board (0 of 4 markers found at the paper's initial 4 m before the renderer
+    got a client of its own)."""
+    from flightcore.config import load_scenario
+    from sim.plant import Plant
+
+    sc = load_scenario("paper", [])
+    with Plant(sc, renderer="pybullet") as plant:
+        img = plant.render()
+        assert plant.markers_in_view() == 4
+        det = ArucoDetector(TP.dictionary, TP.marker_ids).detect(img)
+        assert det.count == 4

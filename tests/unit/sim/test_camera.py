@@ -157,8 +157,8 @@ def test_noise_is_seeded_and_has_the_configured_std() -> None:
 def test_make_renderer_errors() -> None:
     cam, tp = CameraParams(), TargetParams()
     assert isinstance(make_renderer("fast", cam, tp), FastRenderer)
-    with pytest.raises(ValueError, match="client_id"):
-        make_renderer("pybullet", cam, tp)
+    with pytest.raises(ValueError, match="workers"):
+        make_renderer("pybullet", cam, tp, workers=0)
     with pytest.raises(ValueError, match="'opengl'"):
         make_renderer("opengl", cam, tp)
 
