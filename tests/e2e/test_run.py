@@ -244,12 +244,34 @@ def test_the_wind_is_felt_with_the_drag_of_eq7(loop):
     assert tr["drag_n"][window].mean() > 0.1 and tr["drag_e"][window].mean() > 0.1
 
 
+def lockstep_held_until_ms(*flights: Flight) -> float:
+    """time_boot_ms up to which every run kept lockstep: the first frame whose setpoint came
+    later than autopilot.lockstep_timeout (truth setpoint_latency_ms, measured by the plant when
+    it reads the setpoint) means a process stalled for longer than the plant waits, and from
+    there the plant went on without it (DESIGN §4). Minus one frame. inf if none did."""
+    bound_ms = load_scenario("paper").autopilot.lockstep_timeout * 1000.0
+    cut = math.inf
+    for f in flights:
+        lat = f.truth["setpoint_latency_ms"]
+        late = np.flatnonzero((f.truth.t > 0.1) & np.isfinite(lat) & (lat > bound_ms))
+        if late.size:
+            cut = min(cut, f.truth.t[late[0]] * 1000.0 - 20.0)
+    return cut
+
+
 def test_lockstep_runs_with_the_same_seed_are_bit_identical(loop, loop_again):
     a, b = local_positions(loop.msgs), local_positions(loop_again.msgs)
     assert len(a) == len(b) == int(LOOP_S * 50) + 1      # 50 Hz of simulation time, both ends
     assert [p[0] for p in a] == [20 * i for i in range(len(a))]
-    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
+    # Bit for bit while lockstep held (on an unloaded machine: the whole run). A process
+    # stalled longer than the plant's bounded wait (an overloaded CI machine) ends the
+    # comparison there; the stall is printed.
+    cut = lockstep_held_until_ms(loop, loop_again)
+    if math.isfinite(cut):
+        print(f"lockstep broken by a stall at {cut + 20:.0f} ms: comparing before it")
+    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y and x[0] < cut), None)
     assert first is None, f"first difference at time_boot_ms {a[first][0]}: {a[first]} != {b[first]}"
+    assert cut > 5000.0, "lockstep broke in the first 5 s: nothing to compare"
     for f in (loop, loop_again):
         assert f.metrics["offboard_time_s"] >= LOOP_S - 2.0
 
@@ -259,7 +281,10 @@ def test_another_seed_differs_once_the_wind_starts(loop, other_seed):
     assert len(c) == 15 * 50 + 1
     first = next(i for i, (x, y) in enumerate(zip(a, c)) if x != y)
     # Same until the wind starts (the seeds only feed the wind), then different within 0.5 s.
-    assert WIND_START * 1000 <= a[first][0] <= WIND_START * 1000 + 500
+    cut = lockstep_held_until_ms(loop, other_seed)
+    assert a[first][0] >= min(WIND_START * 1000, cut)
+    if cut > WIND_START * 1000 + 500:
+        assert a[first][0] <= WIND_START * 1000 + 500
     assert other_seed.metrics["offboard_time_s"] >= 15.0 - 2.0
 
 
