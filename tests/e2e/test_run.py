@@ -8,8 +8,9 @@ killed, a companion restarted, a crash and a Ctrl-C.
 
 Measured on the 2-core reference machine with other work on it (noisy): the closed loop
 converges 3.78 s (xy) and 2.96 s (altitude) after the first offboard sample, keeps all four
-markers in view, and feels a horizontal drag of 0.70 N in the wind (Eq. (7) with the truth's
-mean wind and velocity: 0.72 N). The turbulence is scaled to 0.2 of the MIL-normalised level:
+markers in view, and feels a median horizontal drag of 0.66-0.70 N in the wind (Eq. (7) for
+the truth's mean wind at the truth velocity: 0.69-0.72 N; every truth sample matches Eq. (7) for
+the total wind to < 5e-4 N). The turbulence is scaled to 0.2 of the MIL-normalised level:
 at the full level (sigma_u = 2.9 m/s) the target leaves the image in this window (fov 0.65).
 """
 
@@ -362,10 +363,12 @@ def test_a_killed_companion_is_reported_and_the_plant_fails_safe(tmp_path, capsy
 def test_a_restarted_companion_re_engages_and_tracks_again(tmp_path, capsys):
     from skyservo.run import EXIT_OK, fly
 
-    # The target does not rotate here: a restarted companion re-engages with the yaw error the
-    # target built up while the vehicle held (0.1 rad/s x the restart time, ~0.9 rad), and
-    # psi_d of Eq. (33) then runs away under the 0.025 N m torque limit (see the report of
-    # this test's author). Translation still moves the target (0.3 m, 0.1 rad/s).
+    # The target does not rotate here. With the paper's 0.1 rad/s it turns on while the vehicle
+    # holds, the new companion re-engages with that yaw error (~0.9 rad after a 9 s restart),
+    # and psi_d, the double integral of Eq. (33), runs away under the 0.025 N m torque limit
+    # until the target leaves the image (a companion limitation, not the restart's; the same
+    # happens from the start with --set "initial.attitude=[0.0,0.0,0.9]": yaw_d -116 rad at
+    # 19 s, xy never converges). The target still translates (0.3 m at 0.1 rad/s).
     sc = load_scenario("paper", ["duration=25", "wind.enabled=false", "target.yaw_rate=0.0"])
     state: dict = {}
     res = fly(sc, tmp_path, hook=_kill_at(2.0, True, state))
