@@ -286,7 +286,7 @@ class PlantLoop:
         """Lockstep wait before stepping past t (DESIGN §4); False if stopped meanwhile."""
         wait_start = None
         last_republish = self.clock()
-        matched = self.publisher.matching if self.publisher is not None else False
+        matched: bool | None = None   # the publisher's matching status, read only while holding
         self.poll(release_ms=awaited)  # frame k-1's messages may be here already (held since)
         while True:
             now = self.clock()
@@ -309,6 +309,8 @@ class PlantLoop:
                 self.lockstep_waits += 1
             if d is ls.Decision.HOLD and self.publisher is not None:
                 matching = self.publisher.matching
+                if matched is None:
+                    matched = matching
                 if (matching and not matched) or now - last_republish >= HOLD_REPUBLISH_S:
                     self.publish_frame(t, k)  # a companion that just subscribed gets frame 0 now
                     last_republish = now

@@ -73,6 +73,7 @@ STREAM_ORDER = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                 M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_SYSTEM_TIME,
                 M.MAVLINK_MSG_ID_HOME_POSITION)
 WALL_KEEPALIVE_S = 1.0
+MAX_DATAGRAM = 1400         # telemetry of one tick goes out in datagrams of at most this many bytes
 MAX_DEFERRED = 1024         # messages held for a later release at most (then all are handled)
 _SET_ATTITUDE_TARGET = M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 STATUSTEXT_REPEAT_S = 1.0   # an identical STATUSTEXT is not repeated within this much wall time
@@ -339,6 +340,7 @@ class MavlinkEndpoint:
         self._t = 0.0
         self._deferred: deque = deque()   # (codec, message) parsed, not yet handled (see poll)
         self.rx_by_link = [0] * len(self.codecs)   # valid messages handled per link
+        self._batch: list[list[bytes]] | None = None   # per link, while send_due collects a tick
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": lambda m, c: None,
             "COMMAND_LONG": self._on_command_long,
@@ -373,9 +375,13 @@ class MavlinkEndpoint:
         """Send to one link (codec) or to all; the tlog gets the message once."""
         targets = [codec] if codec is not None else self.codecs
         logged = False
+        batch = self._batch
         for c in targets:
             buf = c.pack(msg, truth)
-            c.link.send(buf)
+            if batch is None:
+                c.link.send(buf)
+            else:
+                batch[c.index].append(buf)
             if not logged and self.tlog is not None:
                 self.tlog.write(buf, self.clock())
                 logged = True
@@ -475,6 +481,27 @@ class MavlinkEndpoint:
 
     def send_due(self, snap: VehicleSnapshot) -> int:
         """Send every stream due at simulation time ``snap.state.t``; returns the number sent."""
+        self._batch = [[] for _ in self.codecs]
+        try:
+            return self._send_due(snap)
+        finally:
+            batch, self._batch = self._batch, None
+            self._flush(batch)
+
+    def _flush(self, batch: list[list[bytes]]) -> None:
+        """Send each link's collected messages, several per datagram (as PX4 does), in order."""
+        for c, bufs in zip(self.codecs, batch):
+            out, size = [], 0
+            for buf in bufs:
+                if out and size + len(buf) > MAX_DATAGRAM:
+                    c.link.send(b"".join(out))
+                    out, size = [], 0
+                out.append(buf)
+                size += len(buf)
+            if out:
+                c.link.send(b"".join(out))
+
+    def _send_due(self, snap: VehicleSnapshot) -> int:
         t = snap.state.t
         self._t = t
         sent = 0

@@ -21,7 +21,7 @@ What it does on the wire (DESIGN §4, reference/mavlink-and-peers.md §2.4, §2.
   connection that raises (unplugged serial port) is reopened every ``reopen_after_s``.
 
 Messages this client does not consume itself (ATTITUDE, LOCAL_POSITION_NED, ...) are returned
-by :meth:`OffboardClient.poll` for the app. On an unsigned UDP link, single-message datagrams
+by :meth:`OffboardClient.poll` for the app. On an unsigned UDP link, messages
 whose id is in ``LinkConfig.skip_msg_ids`` or that come from the simulation-truth component
 are written to the tlog as received but not decoded (nobody here reads them; decoding a
 58-float DEBUG_FLOAT_ARRAY costs more than the rest of a frame's telemetry). pymavlink must have been imported after
@@ -414,8 +414,8 @@ class OffboardClient:
         return c is not None and self.cfg.signing_key is None and hasattr(c, "udp_server")
 
     def _poll_datagrams(self, max_messages: int, out: list[Any]) -> None:
-        """Read datagrams (``mavudp.recv``: one per call, "" when none): skip-listed single
-        messages go to the tlog raw, the rest through the pymavlink parser, as ``recv_msg``
+        """Read datagrams (``mavudp.recv``: one per call, "" when none): skip-listed messages
+        (whole unsigned MAVLink 2 frames, one or several per datagram) go to the tlog raw, the rest through the pymavlink parser, as ``recv_msg``
         would, without its per-message bookkeeping (nothing here reads it)."""
         conn = self._conn
         skip = self.cfg.skip_msg_ids
@@ -428,22 +428,33 @@ class OffboardClient:
             if not data:
                 return
             n = len(data)
-            if (n >= _MAVLINK2_OVERHEAD and data[0] == _MAVLINK2_STX and data[2] == 0
-                    and n == _MAVLINK2_OVERHEAD + data[1]
-                    and (data[6] == wire.TRUTH_COMPID or (data[7] | data[8] << 8 | data[9] << 16) in skip)):
-                self.received += 1
-                self.skipped += 1
-                self._log_raw(data)
-                continue
-            try:
-                msgs = conn.mav.parse_buffer(data) or []
-            except Exception as exc:  # pymavlink on garbage: drop the datagram, reset the parser
-                log.debug("MAVLink parse error: %s", exc)
-                conn.mav.buf = bytearray()
-                conn.mav.buf_index = 0
-                continue
-            for msg in msgs:
-                self._accept(msg, out)
+            i = 0
+            while i < n:  # a datagram may carry several messages (the plant batches a tick's telemetry)
+                size = _MAVLINK2_OVERHEAD + data[i + 1] if n - i >= _MAVLINK2_OVERHEAD else 0
+                whole = 0 < size <= n - i and data[i] == _MAVLINK2_STX and data[i + 2] == 0
+                if (whole and (data[i + 6] == wire.TRUTH_COMPID
+                             or (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in skip)):
+                    self.received += 1
+                    self.skipped += 1
+                    self._log_raw(data[i:i + size])
+                    i += size
+                    continue
+                # anything else (needed, signed, MAVLink 1, garbage): the pymavlink parser, up to
+                # the next whole unsigned MAVLink 2 frame boundary when there is one
+                end = i + size if whole else n
+                self._parse_into(conn, data[i:end], out)
+                i = end
+
+    def _parse_into(self, conn: Any, chunk: bytes, out: list[Any]) -> None:
+        try:
+            msgs = conn.mav.parse_buffer(chunk) or []
+        except Exception as exc:  # pymavlink on garbage: drop the bytes, reset the parser
+            log.debug("MAVLink parse error: %s", exc)
+            conn.mav.buf = bytearray()
+            conn.mav.buf_index = 0
+            return
+        for msg in msgs:
+            self._accept(msg, out)
 
     def wait_readable(self, timeout_s: float) -> bool:
         """Block until MAVLink data is waiting (or timeout_s passes); True if readable."""
