@@ -28,7 +28,9 @@ Equations of the paper implemented here (typos corrected as in reference §2.3):
   thrust saturation does not tilt the force direction; the arguments are clipped anyway.
   (32) is read with the denominator T cos(phi_d) (parenthesisation of the printed formula).
 * Eq. (33): psi_d = double integral of psi_ddot_v, psi_d(0) = psi(0), psi_d_dot(0) = 0,
-  integrated exactly for psi_ddot_v held over each step.
+  integrated exactly for psi_ddot_v held over each step. Deviations (physics wins, the yaw
+  torque is limited to 0.025 N m): psi_ddot_v is clipped at torque_max / J_zz, and psi_d is kept
+  within outer.yaw_lead_max of the measured yaw (anti-windup of the open-loop integral).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ import math
 from dataclasses import dataclass
 
 from flightcore.config import OuterLoop, VehicleParams
+from flightcore.frames import wrap_angle
 from flightcore.sliding_mode import LAWS, channel_law
 
 log = logging.getLogger(__name__)
@@ -229,6 +232,14 @@ def outer_loop(zeta: Vec4, motion: RelativeMotion, state: OuterState, outer: Out
     z_d, m, g = outer.z_d, vehicle.mass, vehicle.gravity
     if state.initialised:
         psi_d, psi_d_dot = state.psi_d, state.psi_d_dot
+        # Deviation from Eq. (33) (physics wins): the double integral runs open loop, and under
+        # the yaw-torque limit the vehicle cannot follow a large psi_ddot_v, so psi_d winds up
+        # (-116 rad after 19 s from a 0.9 rad heading error). Keep psi_d within yaw_lead_max of
+        # the measured yaw; when the lead is clipped, re-seed its rate with the measured rate.
+        lead = wrap_angle(psi_d - motion.psi)
+        if abs(lead) > outer.yaw_lead_max:
+            psi_d -= lead - math.copysign(outer.yaw_lead_max, lead)
+            psi_d_dot = motion.psi_dot
     else:
         psi_d, psi_d_dot = motion.psi, 0.0  # Eq. (33): psi_d(0) = psi(0), psi_d_dot(0) = 0
 
@@ -244,6 +255,10 @@ def outer_loop(zeta: Vec4, motion: RelativeMotion, state: OuterState, outer: Out
     v, kap, kap_dot = motion.v_virtual, motion.kappa, motion.kappa_dot
     # Eq. (25), psi row first. Deviation: no 1/z_d on kappa_psi_dot (typo, reference §2.3).
     psi_ddot = motion.kappa_psi_dot - iota[3] + u_a[3]
+    # Deviation (physics wins): no yaw acceleration beyond what the torque limit gives,
+    # torque_max / J_zz (0.42 rad/s^2 for the paper's vehicle); also used in the x, y rows.
+    yaw_accel_max = vehicle.torque_max / vehicle.inertia[2]
+    psi_ddot = min(max(psi_ddot, -yaw_accel_max), yaw_accel_max)
     # Eq. (15): zeta_q_dot = -sk(psi_dot e3) zeta_q - (v_v - kappa_v) / z_d
     zx_dot = r * zy - (v[0] - kap[0]) / z_d
     zy_dot = -r * zx - (v[1] - kap[1]) / z_d

@@ -174,6 +174,8 @@ class OuterLoop:
     adaptive_law: str = _f("proof", choices=("printed", "proof"),
                            doc="printed (28): k' = a|s|^1/2 - b k^2/2; proof (49): a^1/2|s|^1/2 - b^1/2 k^2")
     target_motion: str = _f("truth", choices=("truth", "estimate"))
+    yaw_lead_max: float = _f(0.3, "rad", 0.0, math.pi, lo_open=True,
+                             doc="anti-windup of Eq. (33): psi_d is kept within this of the measured yaw")
     x: ChannelGains = _ch(lambda1=4.0, lambda2=3.0, chi=4.0, xi=3.0, phi=2.5, alpha=0.008, beta=10.0)
     y: ChannelGains = _ch(lambda1=4.0, lambda2=3.0, chi=4.0, xi=3.0, phi=2.5, alpha=0.008, beta=10.0)
     z: ChannelGains = _ch(lambda1=6.0, lambda2=3.0, chi=4.0, xi=3.0, phi=2.0, alpha=0.5, beta=10.0)

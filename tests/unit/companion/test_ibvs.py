@@ -273,3 +273,31 @@ def test_bad_inputs_are_named():
         outer_loop((0, 0, 1, 0), STILL, adapted(), OUTER, VEH, 0.0, 0.0, DT, "both")
     with pytest.raises(ValueError, match="k"):
         OuterState(k=(-1.0, 0.0, 0.0, 0.0))
+
+
+def test_eq33_yaw_acceleration_is_clipped_at_the_torque_limit():
+    # A large heading error asks for more yaw acceleration than 0.025 N m can give a 0.0599 kg m^2 body.
+    out, _ = outer_loop((0.0, 0.0, 1.0, 2.5), STILL, adapted(3.0), OUTER, VEH, 0.0, 0.0, DT)
+    limit = VEH.torque_max / VEH.inertia[2]
+    assert limit == pytest.approx(0.41736, rel=1e-4)
+    assert out.yaw_accel_d == pytest.approx(limit, rel=1e-12)
+
+
+def test_eq33_psi_d_does_not_wind_up_when_the_vehicle_cannot_follow():
+    # GIVEN a vehicle whose yaw does not move (psi = 0, psi_dot = 0) and a constant 0.9 rad heading
+    # error, WHEN the outer loop runs 20 s, THEN psi_d stays within yaw_lead_max of the yaw
+    # (without the anti-windup the double integral reaches tens of radians).
+    state = adapted(0.3)
+    for _ in range(int(20 / DT)):
+        out, state = outer_loop((0.0, 0.0, 1.0, 0.9), STILL, state, OUTER, VEH, 0.0, 0.0, DT)
+        assert abs(out.yaw_d) <= OUTER.yaw_lead_max + 1e-12
+    assert out.yaw_d == pytest.approx(OUTER.yaw_lead_max)
+    assert out.yaw_rate_d == 0.0  # re-seeded from the measured rate every step
+
+
+def test_eq33_lead_clip_follows_the_measured_yaw_across_the_wrap():
+    # psi_d is continuous (unwrapped), the measured yaw wraps: the lead is taken modulo 2 pi.
+    state = OuterState(k=(0.3,) * 4, psi_d=math.pi - 0.05, psi_d_dot=0.0, initialised=True)
+    motion = dataclasses.replace(STILL, psi=-math.pi + 0.05)  # 0.1 rad ahead of psi_d, across +-pi
+    out, _ = outer_loop((0.0, 0.0, 1.0, 0.0), motion, state, OUTER, VEH, 0.0, 0.0, DT)
+    assert out.yaw_d == pytest.approx(math.pi - 0.05)  # 0.1 rad lead < 0.3 rad: untouched
