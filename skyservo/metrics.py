@@ -7,7 +7,8 @@ simulation time. A metric the log cannot support is ``None`` and ``unavailable[k
 Definitions (SI):
 
 * ``duration_s``: last − first truth time (no truth: wall-clock span of the log).
-* ``rtf``: simulation seconds per wall second over the truth samples (tlog timestamps).
+* ``rtf``: simulation seconds per wall second over the truth samples (tlog timestamps), from the
+  second sample on (the plant holds t = 0 while the companion starts).
 * ``crashed``: any truth sample with ``crashed`` = 1.
 * ``offboard_time_s``: Σ Δt over truth samples with ``offboard`` = 1 (left rectangle rule);
   without truth, wall time between vehicle HEARTBEATs in PX4 OFFBOARD / ArduPilot GUIDED(_NOGPS).
@@ -172,8 +173,11 @@ def _with_truth(truth: Table, win: Windows, out: dict, why: dict) -> None:
     t = truth.t
     out["duration_s"] = float(t[-1] - t[0])
     wall = truth.wall
-    if len(t) >= 2 and wall is not None and wall[-1] > wall[0]:
-        out["rtf"] = float((t[-1] - t[0]) / (wall[-1] - wall[0]))
+    # The span starts at the second sample: the plant publishes t = 0 and then holds simulation
+    # time while the companion starts (--wait-for-companion), which is not flight.
+    i0 = 1 if len(t) > 2 else 0
+    if len(t) >= 2 and wall is not None and wall[-1] > wall[i0]:
+        out["rtf"] = float((t[-1] - t[i0]) / (wall[-1] - wall[i0]))
     else:
         why["rtf"] = "fewer than two truth samples with distinct wall-clock timestamps"
     if truth.has("crashed"):

@@ -199,3 +199,14 @@ def test_rtf_excludes_a_plant_waiting_at_time_zero(lb, tlog_builder, tmp_path):
     m = compute_metrics(tlog_builder.write(tmp_path / "wait.tlog"))
     assert m["rtf"] == pytest.approx(2.0)
     assert m["duration_s"] == pytest.approx(499 / 50)
+
+
+def test_rtf_excludes_the_start_up_wait_after_the_first_sample(lb, tlog_builder, tmp_path):
+    """One t = 0 sample, then 5 s of wall time while the companion starts, then the flight at 2x."""
+    tlog_builder.add(lb.W0 - 5.0, mavlink.MAVLink_debug_float_array_message(
+        0, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(0))), compid=wire.TRUTH_COMPID)
+    for k in range(1, 500):
+        tlog_builder.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
+            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(k))), compid=wire.TRUTH_COMPID)
+    m = compute_metrics(tlog_builder.write(tmp_path / "startup.tlog"))
+    assert m["rtf"] == pytest.approx(2.0)
