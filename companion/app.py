@@ -204,6 +204,7 @@ class Companion:
             camera.clock if camera.clock != "auto" else "auto")
         self.abort: str | None = None
         self._warned: set[str] = set()
+        self.pump_until_ms: int | None = None
         self.stages = StageTimer() if opts.stage_stats is not None else OFF
         self._reset_run_state()
 
@@ -229,8 +230,12 @@ class Companion:
     # -- MAVLink input ------------------------------------------------------------------------
 
     def pump(self) -> None:
-        """Drain MAVLink; ATTITUDE and LOCAL_POSITION_NED go into the histories on the frame clock."""
-        for msg in self.client.poll():
+        """Drain MAVLink; ATTITUDE and LOCAL_POSITION_NED go into the histories on the frame clock.
+
+        On the autopilot clock (SITL lockstep) only up to the telemetry of the frame being
+        processed (``pump_until_ms``): what the plant sent after that frame waits for the next one.
+        """
+        for msg in self.client.poll(until_ms=self.pump_until_ms):
             mtype = msg.get_type()
             if mtype == "ATTITUDE":
                 t = self._to_frame_clock(msg.time_boot_ms)
@@ -351,11 +356,14 @@ class Companion:
                 return
             log.warning("frame stamp went back from %d to %d us (publisher restarted): starting over",
                         self.prev_stamp_us, frame.stamp_us)
+            self.client.reset_bound()
             self.summary.rejected_frames += 1
             self._reset_run_state()
             self.attitude = AttitudeHistory()
             self.velocity = History(3)
         t = frame.stamp_us * 1e-6
+        if self.frame_clock == "autopilot":
+            self.pump_until_ms = frame.stamp_us // 1000
         dt = (frame.stamp_us - self.prev_stamp_us) * 1e-6 if self.prev_stamp_us is not None else 1.0 / sc.rates.outer_hz
         self.prev_stamp_us = frame.stamp_us
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import select
+import socket
 import struct
 import time
 from dataclasses import dataclass
@@ -77,6 +78,37 @@ SKIP_MSG_IDS = frozenset({1, 2, 31, 83, 231, 242, 245, 350})
 _MAVLINK2_STX = 0xFD
 _MAVLINK2_OVERHEAD = 12  # header 10 + CRC 2 (unsigned)
 _TLOG_STAMP = struct.Struct(">Q")
+#: Telemetry stamped with its tick: time_boot_ms (uint32) first in the payload (ATTITUDE,
+#: ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET) or, from the truth component,
+#: time_usec (uint64) first (DEBUG_FLOAT_ARRAY, WIND_COV).
+_STAMPED_MS = frozenset({30, 31, 32, 83})
+_STAMPED_US = frozenset({350, 231})
+
+
+def _same_tick(data: bytes, until_ms: int) -> bool:
+    """True when every message of the datagram is tick-stamped telemetry stamped <= until_ms
+    (whole unsigned MAVLink 2 frames only): it belongs to the frame being processed."""
+    i, n = 0, len(data)
+    if not n:
+        return False
+    while i < n:
+        if n - i < _MAVLINK2_OVERHEAD or data[i] != _MAVLINK2_STX or data[i + 2] != 0:
+            return False
+        size = _MAVLINK2_OVERHEAD + data[i + 1]
+        if size > n - i:
+            return False
+        msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        payload = data[i + 10:i + size - 2].ljust(8, b"\0")
+        if msgid in _STAMPED_MS:
+            stamp_ms = int.from_bytes(payload[:4], "little")
+        elif msgid in _STAMPED_US and data[i + 6] == wire.TRUTH_COMPID:
+            stamp_ms = int.from_bytes(payload[:8], "little") // 1000
+        else:
+            return False
+        if stamp_ms > until_ms:
+            return False
+        i += size
+    return True
 
 
 # ------------------------------------------------------------------------------------------
@@ -229,6 +261,7 @@ class OffboardClient:
         self._backlog: list[Any] = []  # vehicle messages drained by the blocking helpers
         self._statustext_id = 0
         self.skipped = 0   # datagrams logged without decoding (skip_msg_ids, truth component)
+        self.through_ms: int | None = None   # newest autopilot ATTITUDE stamp read under poll(until_ms)
 
     # -- lifecycle --------------------------------------------------------------------------
 
@@ -379,12 +412,20 @@ class OffboardClient:
 
     # -- receiving --------------------------------------------------------------------------
 
-    def poll(self, max_messages: int = 1000) -> list[Any]:
-        """Drain what has arrived (non-blocking); returns the vehicle messages not consumed here."""
+    def poll(self, max_messages: int = 1000, until_ms: int | None = None) -> list[Any]:
+        """Drain what has arrived (non-blocking); returns the vehicle messages not consumed here.
+
+        until_ms (lockstep, UDP): once the autopilot's ATTITUDE stamped >= until_ms has been read,
+        read further datagrams only while they hold nothing but telemetry stamped <= until_ms
+        (LOCAL_POSITION_NED of the same tick, ...); the rest stays in the socket for a later
+        poll. The plant sends a tick's telemetry before that tick's frame and its answers
+        (COMMAND_ACK, HEARTBEAT of a new mode) after it, so what frame k sees of the vehicle is
+        the same in every run.
+        """
         self._maintain()
         out, self._backlog = self._backlog, []
         if self._udp_fast_path():
-            self._poll_datagrams(max_messages, out)
+            self._poll_datagrams(max_messages, out, until_ms)
             return out
         for _ in range(max_messages):
             if self._conn is None:
@@ -413,13 +454,26 @@ class OffboardClient:
         c = self._conn
         return c is not None and self.cfg.signing_key is None and hasattr(c, "udp_server")
 
-    def _poll_datagrams(self, max_messages: int, out: list[Any]) -> None:
+    def reset_bound(self) -> None:
+        """Forget the until_ms progress (the frame stamps started over)."""
+        self.through_ms = None
+
+    def _poll_datagrams(self, max_messages: int, out: list[Any], until_ms: int | None = None) -> None:
         """Read datagrams (``mavudp.recv``: one per call, "" when none): skip-listed messages
         (whole unsigned MAVLink 2 frames, one or several per datagram) go to the tlog raw, the rest through the pymavlink parser, as ``recv_msg``
         would, without its per-message bookkeeping (nothing here reads it)."""
         conn = self._conn
         skip = self.cfg.skip_msg_ids
         for _ in range(max_messages):
+            if until_ms is not None and self.through_ms is not None and self.through_ms >= until_ms:
+                try:
+                    peek = conn.port.recv(65535, socket.MSG_PEEK)
+                except (BlockingIOError, InterruptedError):
+                    return
+                except OSError:
+                    peek = b""   # let recv() below report a real error
+                if peek and not _same_tick(peek, until_ms):
+                    return
             try:
                 data = conn.recv()
             except OSError as exc:
@@ -429,6 +483,7 @@ class OffboardClient:
                 return
             n = len(data)
             i = 0
+            first = len(out)
             while i < n:  # a datagram may carry several messages (the plant batches a tick's telemetry)
                 size = _MAVLINK2_OVERHEAD + data[i + 1] if n - i >= _MAVLINK2_OVERHEAD else 0
                 whole = 0 < size <= n - i and data[i] == _MAVLINK2_STX and data[i + 2] == 0
@@ -444,6 +499,11 @@ class OffboardClient:
                 end = i + size if whole else n
                 self._parse_into(conn, data[i:end], out)
                 i = end
+            if until_ms is not None:
+                stamps = [m.time_boot_ms for m in out[first:] if m.get_type() == "ATTITUDE"]
+                if stamps and max(stamps) >= until_ms:
+                    self.through_ms = max(stamps)
+                    continue   # more of the same tick may follow (peeked first)
 
     def _parse_into(self, conn: Any, chunk: bytes, out: list[Any]) -> None:
         try:

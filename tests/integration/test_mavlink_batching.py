@@ -98,3 +98,28 @@ def test_companion_skips_unused_messages_inside_a_batched_datagram(tmp_path):
             records.append(rec)
         i += 8 + size
     assert records == parts
+
+
+def test_poll_until_holds_back_what_follows_the_frames_telemetry(tmp_path):
+    """Frame k sees the vehicle as of its own telemetry: an answer sent after the frame (here a
+    HEARTBEAT with a new mode) waits in the socket for frame k+1, however early it arrived."""
+    port = _free_port()
+    client = OffboardClient(LinkConfig(url=f"udpin:127.0.0.1:{port}")).open()
+    try:
+        hb = lambda mode: _packed(1, M.MAVLink_heartbeat_message(2, 12, 129, mode, 4, 3))  # noqa: E731
+        att = lambda ms: _packed(1, M.MAVLink_attitude_message(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))  # noqa: E731
+        lpn = lambda ms: _packed(1, M.MAVLink_local_position_ned_message(ms, 0, 0, -2.5, 0, 0, 0))  # noqa: E731
+        hold, offboard = 4 << 16 | 3 << 24, 6 << 16
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for d in (hb(hold), att(20), lpn(20), hb(offboard), att(40), lpn(40)):
+                tx.sendto(d, ("127.0.0.1", port))
+        time.sleep(0.2)   # everything has arrived before the first poll
+        first = client.poll(until_ms=20)
+        assert [(m.get_type(), m.time_boot_ms) for m in first] == [("ATTITUDE", 20), ("LOCAL_POSITION_NED", 20)]
+        assert client.mode()[0] == "hold"
+        assert client.poll(until_ms=20) == []                  # nothing more for frame 20
+        second = client.poll(until_ms=40)
+        assert [(m.get_type(), m.time_boot_ms) for m in second] == [("ATTITUDE", 40), ("LOCAL_POSITION_NED", 40)]
+        assert client.mode() == ("offboard", "OFFBOARD")
+    finally:
+        client.close()
