@@ -85,9 +85,14 @@ _STAMPED_MS = frozenset({30, 31, 32, 83})
 _STAMPED_US = frozenset({350, 231})
 
 
+#: Telemetry stamped this far beyond the frame is not a lockstep peer's next tick: read it anyway.
+NOT_LOCKSTEP_MS = 1000
+
+
 def _same_tick(data: bytes, until_ms: int) -> bool:
-    """True when every message of the datagram is tick-stamped telemetry stamped <= until_ms
-    (whole unsigned MAVLink 2 frames only): it belongs to the frame being processed."""
+    """True when every message of the datagram is tick-stamped telemetry stamped <= until_ms, or
+    more than NOT_LOCKSTEP_MS after it (whole unsigned MAVLink 2 frames only): it may be read
+    for the frame being processed."""
     i, n = 0, len(data)
     if not n:
         return False
@@ -105,7 +110,7 @@ def _same_tick(data: bytes, until_ms: int) -> bool:
             stamp_ms = int.from_bytes(payload[:8], "little") // 1000
         else:
             return False
-        if stamp_ms > until_ms:
+        if until_ms < stamp_ms <= until_ms + NOT_LOCKSTEP_MS:
             return False
         i += size
     return True

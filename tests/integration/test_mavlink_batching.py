@@ -121,5 +121,11 @@ def test_poll_until_holds_back_what_follows_the_frames_telemetry(tmp_path):
         second = client.poll(until_ms=40)
         assert [(m.get_type(), m.time_boot_ms) for m in second] == [("ATTITUDE", 40), ("LOCAL_POSITION_NED", 40)]
         assert client.mode() == ("offboard", "OFFBOARD")
+        # an autopilot whose clock runs far ahead of the frames (not a lockstep peer) is read on
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for ms in (60, 5000, 5020):
+                tx.sendto(att(ms), ("127.0.0.1", port))
+        time.sleep(0.2)
+        assert [m.time_boot_ms for m in client.poll(until_ms=60)] == [60, 5000, 5020]
     finally:
         client.close()
