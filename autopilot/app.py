@@ -119,7 +119,7 @@ class PlantLoop:
         tg = p.target()
         w = p.wind()
         d = p.drag()
-        out = c.output
+        period = c.take_period()
         n_in_view = int(p.markers_in_view())
         v = {"t": s.t, "roll": s.euler[0], "pitch": s.euler[1], "yaw": s.euler[2],
              "p": s.omega_B[0], "q": s.omega_B[1], "r": s.omega_B[2],
@@ -128,9 +128,11 @@ class PlantLoop:
              "torque_sat_steps": c.torque_sat_steps, "markers_in_view": n_in_view,
              "all_in_view": float(n_in_view == 4), "offboard": float(c.offboard),
              "crashed": float(bool(p.crashed)), "setpoint_latency_ms": self.setpoint_latency_ms,
-             "thrust": out.thrust if out else 0.0,
-             "torque_x": out.torque_B[0] if out else 0.0, "torque_y": out.torque_B[1] if out else 0.0,
-             "torque_z": out.torque_B[2] if out else 0.0,
+             # Means and peaks over the inner steps since the previous sample (NaN before the first).
+             "thrust": period[0] if period else math.nan,
+             "torque_x": period[1][0] if period else math.nan, "torque_y": period[1][1] if period else math.nan,
+             "torque_z": period[1][2] if period else math.nan,
+             "thrust_peak": period[2] if period else math.nan, "torque_peak": period[3] if period else math.nan,
              "roll_d": c.target.roll, "pitch_d": c.target.pitch, "yaw_d": c.target.yaw}
         for prefix, vec in (("target_pos", tg.pos), ("target_vel", tg.vel), ("target_acc", tg.acc),
                             ("pos", s.pos), ("vel", s.vel), ("wind_mean", w.mean), ("wind_gust", w.gust),

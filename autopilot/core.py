@@ -52,6 +52,7 @@ class AutopilotCore:
         self.inner_steps = 0
         self.thrust_sat_steps = 0
         self.torque_sat_steps = 0
+        self._period = [0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # n, sum T, sum tau xyz, peak T, peak |tau|
         self.home = (float(state.pos[0]), float(state.pos[1]), 0.0)
         self.arm_events = 0
 
@@ -178,6 +179,7 @@ class AutopilotCore:
             self.target = AttitudeTarget(0.0, 0.0, float(state.euler[2]), 0.0)
             self.ctrl = initial_controller_state(sc.inner, state)
             self.output = None
+            self._accumulate(0.0, (0.0, 0.0, 0.0))
             return 0.0, (0.0, 0.0, 0.0)
         if source != modes.OFFBOARD:
             self.ms = modes.ensure_hold_point(self.ms, state)
@@ -195,7 +197,27 @@ class AutopilotCore:
         self.inner_steps += 1
         self.thrust_sat_steps += int(out.saturated_thrust)
         self.torque_sat_steps += int(out.saturated_torque)
+        self._accumulate(out.thrust, out.torque_B)
         return out.thrust, out.torque_B
+
+    def _accumulate(self, thrust: float, torque_B: tuple[float, float, float]) -> None:
+        p = self._period
+        p[0] += 1
+        p[1] += thrust
+        p[2] += torque_B[0]
+        p[3] += torque_B[1]
+        p[4] += torque_B[2]
+        p[5] = max(p[5], abs(thrust))
+        p[6] = max(p[6], abs(torque_B[0]), abs(torque_B[1]), abs(torque_B[2]))
+
+    def take_period(self) -> tuple[float, tuple[float, float, float], float, float] | None:
+        """Applied output since the last call: mean thrust [N], mean torque_B [N m], peak |thrust|,
+        peak |torque| over any axis; None before the first inner step. Resets the period."""
+        n, sT, sx, sy, sz, pT, ptau = self._period
+        if n == 0:
+            return None
+        self._period = [0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        return sT / n, (sx / n, sy / n, sz / n), pT, ptau
 
     @property
     def offboard(self) -> bool:

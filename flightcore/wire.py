@@ -90,7 +90,12 @@ TRUTH = ArrayLayout(1, "SIMTRUTH", (
     ("roll_d", "rad"), ("pitch_d", "rad"), ("yaw_d", "rad"),
     ("offboard", "bool"), ("crashed", "bool"),
     ("setpoint_latency_ms", "ms"),
+    ("thrust_peak", "N"), ("torque_peak", "N m"),
 ))
+# TRUTH.thrust / torque_*: means of the inner loop's (saturated) output over the inner steps since
+# the previous truth sample (the inner loop runs faster than truth_hz; a point sample would alias
+# its step-to-step alternation). thrust_peak / torque_peak: the largest |thrust| and |torque| (any
+# axis) over the same steps, so limits and saturation are not missed between samples.
 # TRUTH.setpoint_latency_ms: wall time from publishing frame k to receiving the setpoint stamped
 # with frame k's time (NaN until the first one); measured by the plant.
 

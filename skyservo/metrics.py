@@ -19,7 +19,8 @@ Definitions (SI):
   ≤ 0.15 m / the altitude error |(target_d − pos_d) − z_d| stays ≤ 0.10 m; None if never.
 * ``xy_err_rms_m`` / ``yaw_err_max_rad`` in windows ``calm`` [5 s, wind start), ``wind``
   [start, end), ``after`` [end, last sample]: RMS horizontal distance, max |wrap(target_yaw − yaw)|.
-* ``thrust_max_n`` / ``torque_max_nm``: max |applied thrust| / max over axes of |applied torque|.
+* ``thrust_max_n`` / ``torque_max_nm``: max |applied thrust| / max over axes of |applied torque|,
+  over every inner step (truth ``thrust_peak`` / ``torque_peak``; sampled values for older logs).
 * ``thrust_sat_frac`` / ``torque_sat_frac``: last cumulative saturated-step count / inner_steps.
 * ``setpoint_latency_ms``: median and 99th percentile (linear interpolation) of the finite
   truth ``setpoint_latency_ms`` samples.
@@ -240,13 +241,19 @@ def _with_truth(truth: Table, win: Windows, out: dict, why: dict) -> None:
         else:
             why[f"yaw_err_max_rad.{name}"] = f"no truth samples in {span}"
 
-    if truth.has("thrust"):
+    # Peaks over every inner step when the plant logs them (thrust_peak / torque_peak), else the
+    # sampled values (older logs).
+    if truth.has("thrust_peak") and np.isfinite(truth["thrust_peak"]).any():
+        out["thrust_max_n"] = float(np.nanmax(np.abs(truth["thrust_peak"])))
+    elif truth.has("thrust") and np.isfinite(truth["thrust"]).any():
         out["thrust_max_n"] = float(np.nanmax(np.abs(truth["thrust"])))
     else:
         why["thrust_max_n"] = "truth has no applied thrust values"
     torques = [truth[k] for k in ("torque_x", "torque_y", "torque_z") if truth.has(k)]
-    if torques:
-        out["torque_max_nm"] = float(max(np.nanmax(np.abs(x)) for x in torques))
+    if truth.has("torque_peak") and np.isfinite(truth["torque_peak"]).any():
+        out["torque_max_nm"] = float(np.nanmax(np.abs(truth["torque_peak"])))
+    elif torques and any(np.isfinite(x).any() for x in torques):
+        out["torque_max_nm"] = float(max(np.nanmax(np.abs(x)) for x in torques if np.isfinite(x).any()))
     else:
         why["torque_max_nm"] = "truth has no applied torque values"
 

@@ -75,3 +75,20 @@ def test_params_take_effect_in_the_next_control_step(paper):
     assert core._offboard_target(STATE).thrust == pytest.approx(10.0)
     assert core.snapshot().target_thrust_norm == 0.0
     assert math.isclose(core.scenario.vehicle.thrust_max, 20.0)
+
+
+def test_truth_period_averages_and_peaks_every_inner_step(paper):
+    # GIVEN two inner steps with different outputs, WHEN the truth takes the period, THEN it gets
+    # their mean and the peaks (a 50 Hz point sample of a 100 Hz loop would see only one of them).
+    core = AutopilotCore(paper, "px4", STATE)
+    assert core.take_period() is None
+    core._accumulate(19.0, (0.010, -0.004, 0.0106))
+    core._accumulate(21.0, (0.020, 0.004, -0.0106))
+    mean_T, mean_tau, peak_T, peak_tau = core.take_period()
+    assert mean_T == pytest.approx(20.0) and peak_T == pytest.approx(21.0)
+    assert mean_tau == pytest.approx((0.015, 0.0, 0.0)) and peak_tau == pytest.approx(0.020)
+    assert core.take_period() is None  # reset
+    # the real control path feeds the same accumulator
+    core.control(STATE, 0.01)
+    n_T, _, p_T, _ = core.take_period()
+    assert n_T == pytest.approx(core.output.thrust) and p_T == pytest.approx(abs(core.output.thrust))
