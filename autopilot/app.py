@@ -29,7 +29,7 @@ from typing import Callable
 from autopilot import lockstep as ls
 from autopilot.core import AutopilotCore
 from autopilot.mavlink_endpoint import MavlinkEndpoint, UdpLink, load_signing_key
-from autopilot.stage_timer import OFF, StageTimer
+from flightcore.stage_timer import OFF, StageTimer
 from autopilot.tlog import TlogWriter
 from flightcore import wire
 from flightcore.config import Scenario, dump_scenario, load_scenario

@@ -10,7 +10,6 @@ in real time they drop (the newest frame matters, not every frame).
 
 from __future__ import annotations
 
-import json
 import logging
 
 import numpy as np
@@ -20,18 +19,7 @@ from flightcore import wire
 log = logging.getLogger(__name__)
 
 
-def peer_config(listen: str | None = None, connect: str | None = None):
-    """A zenoh 1.x peer Config: explicit endpoints, multicast scouting off."""
-    import zenoh
-
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps("peer"))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    if listen:
-        cfg.insert_json5("listen/endpoints", json.dumps([listen]))
-    if connect:
-        cfg.insert_json5("connect/endpoints", json.dumps([connect]))
-    return cfg
+peer_config = wire.zenoh_peer_config
 
 
 class FramePublisher:

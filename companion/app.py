@@ -46,7 +46,7 @@ from companion.attitude_buffer import AttitudeHistory, AttitudeSample, History
 from companion.calibration import Calibration, load_calibration
 from companion.camera_sources import DEFAULT_ZENOH_CONNECT, CameraSource, Frame, open_camera, open_zenoh
 from companion.offboard import LinkConfig, OffboardClient, check_guided_options, load_signing_key
-from companion.stage_timer import OFF, StageTimer
+from flightcore.stage_timer import OFF, StageTimer
 
 log = logging.getLogger(__name__)
 

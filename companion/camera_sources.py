@@ -19,7 +19,6 @@ from ``skyservo camera``; the app decides against the autopilot's time).
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import re
@@ -131,16 +130,7 @@ def open_camera(spec: str | CameraSpec, *, zenoh_connect: str = DEFAULT_ZENOH_CO
 
 def zenoh_config(connect: str | None = None, listen: str | None = None) -> Any:
     """zenoh peer-mode config with explicit endpoints and multicast scouting off (DESIGN §6)."""
-    import zenoh
-
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"peer"')
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    if connect:
-        cfg.insert_json5("connect/endpoints", json.dumps([connect]))
-    if listen:
-        cfg.insert_json5("listen/endpoints", json.dumps([listen]))
-    return cfg
+    return wire.zenoh_peer_config(listen=listen, connect=connect)
 
 
 def open_zenoh(connect: str | None = None, listen: str | None = None) -> Any:

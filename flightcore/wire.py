@@ -125,6 +125,23 @@ COMPANION_STATES = ("waiting", "streaming", "engaging", "tracking", "lost_keep",
 # zenoh
 
 
+def zenoh_peer_config(listen: str | None = None, connect: str | None = None):
+    """A zenoh 1.x peer ``Config``: explicit endpoints, multicast scouting off (DESIGN §6:
+    open takes ~1 ms instead of ~500 ms). zenoh is imported here, when a process needs it."""
+    import json
+
+    import zenoh
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("peer"))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    if listen:
+        cfg.insert_json5("listen/endpoints", json.dumps([listen]))
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps([connect]))
+    return cfg
+
+
 def camera_key(vehicle: str = "1") -> str:
     return f"skyservo/{vehicle}/camera/down/image"
 
