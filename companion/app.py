@@ -617,11 +617,12 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
         if session is not None:
             session.close()
         client.close()
+        # Last line of companion.log, so it is written before the file handler goes.
+        log.info("companion finished: %s (%d frames, %d setpoints, final phase %s)", summary.reason,
+                 summary.frames, summary.setpoints, summary.final_phase)
         if handler is not None:
             logging.getLogger().removeHandler(handler)
             handler.close()
-    log.info("companion finished: %s (%d frames, %d setpoints, final phase %s)", summary.reason, summary.frames,
-             summary.setpoints, summary.final_phase)
     return summary
 
 
