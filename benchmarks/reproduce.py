@@ -325,11 +325,17 @@ def run_extras(flight_tlog: Path, wind_start: float, wind_end: float) -> dict:
         tilt = np.maximum(np.abs(truth["roll"]), np.abs(truth["pitch"]))
         out["first_lost_t"] = float(t[lost[0]]) if lost.size else None
         out["tilt_max_rad"] = _max_or_none(tilt[after])
+        out["tilt_max_calm_rad"] = _max_or_none(tilt[after & (t < wind_start)])
     xy = np.hypot(truth["pos_n"] - truth["target_pos_n"], truth["pos_e"] - truth["target_pos_e"])
     if out.get("first_lost_t") is not None:
         i = int(lost[0])
         out["xy_err_at_loss_m"] = float(xy[i])
         out["tilt_at_loss_rad"] = float(tilt[i])
+    if first.size:  # while the IBVS law flies: from engagement to the first loss (or the end)
+        i0, i1 = int(first[0]), (int(lost[0]) if out.get("first_lost_t") is not None else len(t) - 1)
+        steps = truth["inner_steps"][i1] - truth["inner_steps"][i0]
+        sat = truth["torque_sat_steps"][i1] - truth["torque_sat_steps"][i0]
+        out["torque_sat_frac_tracking"] = float(sat / steps) if steps > 0 else None
     out["wind_h_max_ms"] = _max_or_none(np.hypot(truth["wind_n"], truth["wind_e"]))
     out["drag_h_max_n"] = _max_or_none(np.hypot(truth["drag_n"], truth["drag_e"]))
     out["xy_err_max_wind_m"] = _max_or_none(xy[wind])
@@ -411,6 +417,8 @@ CLAIMS = (
     ("torque", "torques <= 0.025 N m", lambda r: r["metrics"].get("torque_max_nm"), "{:.4f} N m"),
     (None, "  time at torque limit (torque_sat_frac)", lambda r: r["metrics"].get("torque_sat_frac"), "{:.4f}"),
     (None, "  ... inside the wind window", lambda r: r["extra"].get("torque_sat_frac_wind"), "{:.4f}"),
+    (None, "  ... while tracking (engagement to first loss)",
+     lambda r: r["extra"].get("torque_sat_frac_tracking"), "{:.4f}"),
     ("gains_rise", f"gains rise in wind (mean k in wind >= {GAIN_RISE:g} x settled k before it; x, y, z)",
      lambda r: _min_gain(r, "rise", RISE_CHANNELS), "{:.2f}"),
     ("gains_smooth", f"gains smooth in wind (max frame step <= {GAIN_JUMP_SMOOTH:.0%} of the wind peak, all 4)",
@@ -560,7 +568,8 @@ def table_paper_seed(by_config: dict[str, list[dict]]) -> str:
 
 def table_filter(by_config: dict[str, list[dict]]) -> str:
     """Command filter on vs off, same seeds, law proof, truth."""
-    head = ["turbulence", "command filter", "runs", "FOV = 1", "xy RMS wind [m]", "yaw max wind [rad]",
+    head = ["turbulence", "command filter", "runs", "xy < 5 s", "xy RMS calm [m]", "max tilt before wind [rad]",
+            "FOV = 1", "xy RMS wind [m]", "yaw max wind [rad]",
             "τ sat (whole run)", "τ sat (wind)", "max tilt [rad]"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for turb in TURBULENCE:
@@ -571,6 +580,9 @@ def table_filter(by_config: dict[str, list[dict]]) -> str:
             if not recs:
                 continue
             row = [f"{turb} ({TURBULENCE[turb]:g})", flag, ", ".join(sorted(r["label"] for r in recs)),
+                   _passes(recs, "xy_converge"),
+                   _stat([r["metrics"]["xy_err_rms_m"].get("calm") for r in recs], "{:.3f}"),
+                   _stat([r["extra"].get("tilt_max_calm_rad") for r in recs], "{:.3f}"),
                    _passes(recs, "fov_whole_run"),
                    _stat([r["metrics"]["xy_err_rms_m"].get("wind") for r in recs], "{:.3f}"),
                    _stat([r["metrics"]["yaw_err_max_rad"].get("wind") for r in recs], "{:.3f}"),
@@ -682,6 +694,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dry-run", action="store_true", help="list the runs that would be flown")
     p.add_argument("--src", default=None, help="fly this source tree (git archive of a commit, with a "
                    "SOURCE_COMMIT file) instead of the working tree")
+    p.add_argument("--sections", default="", help="write only these tables (comma list; default all)")
+    p.add_argument("--tag", default="", help="suffix of the marker names, e.g. 'head' -> filter-head")
     p.add_argument("--recompute-extras", action="store_true", help="re-read every flight.tlog (extra.json)")
     a = p.parse_args(argv)
 
@@ -740,6 +754,11 @@ def main(argv: list[str] | None = None) -> int:
         cal = wind_calibration()
         results["wind_calibration"] = cal
         sections["wind"] = table_wind(cal)
+    if a.sections:
+        keep = {x.strip() for x in a.sections.split(",")}
+        sections = {k: v for k, v in sections.items() if k in keep}
+    if a.tag:
+        sections = {f"{k}-{a.tag}": v for k, v in sections.items()}
     root.mkdir(parents=True, exist_ok=True)
     (root / "results.json").write_text(json.dumps(results, indent=1))
     for name, body in sections.items():
