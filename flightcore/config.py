@@ -136,8 +136,9 @@ class WindParams:
     mean_rate_hz: float = _f(1.0, "Hz", 0.0, 1000.0, lo_open=True, doc="mean-wind resampling rate")
     mean_interp: str = _f("hold", choices=("hold", "linear"))
     turbulence: str = _f("von_karman", choices=("von_karman", "dryden", "none"))
-    turbulence_scale: float = _f(1.0, "-", 0.0, 10.0,
-                                 doc="multiplies the MIL-normalised intensities sigma_u, sigma_v, sigma_w")
+    turbulence_scale: float = _f(0.2, "-", 0.0, 10.0,
+                                 doc="multiplies the MIL-normalised intensities sigma_u, sigma_v, sigma_w; 0.2 matches the "
+                                     "paper's \"approximately 30 km/h gusts\" (docs/reproduction.md §3), 1.0 = MIL")
     airspeed_floor: float = _f(1.0, "m/s", 0.0, 100.0, lo_open=True,
                                doc="V = max(|mean|, floor) sets the filter bandwidth")
     altitude_floor: float = _f(3.048, "m", 0.0, 300.0, lo_open=True,

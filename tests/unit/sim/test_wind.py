@@ -33,7 +33,10 @@ def _tf(kind, axis, sigma, L, V):
 
 
 def _params(**kw) -> WindParams:
-    return replace(WindParams(), **kw)
+    """The paper's wind at the MIL-normalised turbulence level (turbulence_scale 1.0), which is
+    what the MIL-HDBK-1797 oracles below are stated for; the scenario default is 0.2 (the level
+    calibrated to the paper's gust statement)."""
+    return replace(WindParams(), **{"turbulence_scale": 1.0, **kw})
 
 
 # --------------------------------------------------------------------------------------------
@@ -293,17 +296,17 @@ def test_welch_psd_matches_exact_sampled_psd_per_band(von_karman_ensemble, i, ax
 
 
 def test_deterministic_for_a_seed_and_prefix_stable():
-    a = WindModel(WindParams(), 0.01, 80.0)
-    b = WindModel(WindParams(), 0.01, 80.0)
+    a = WindModel(_params(), 0.01, 80.0)
+    b = WindModel(_params(), 0.01, 80.0)
     for name in ("t", "mean", "gust", "gate", "wind"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    longer = WindModel(WindParams(), 0.01, 200.0)
+    longer = WindModel(_params(), 0.01, 200.0)
     np.testing.assert_array_equal(longer.gust[: len(a)], a.gust)
     np.testing.assert_array_equal(longer.mean[: len(a)], a.mean)
 
 
 def test_different_seeds_give_different_wind():
-    a = WindModel(WindParams(), 0.05, 2000.0)
+    a = WindModel(_params(), 0.05, 2000.0)
     b = WindModel(_params(seeds=(1, 2, 3, 4)), 0.05, 2000.0)
     for i in range(3):
         assert not np.allclose(a.gust[:, i], b.gust[:, i])
@@ -316,7 +319,7 @@ def test_different_seeds_give_different_wind():
 
 
 def test_gate_zero_outside_window_and_exactly_mean_plus_gust_inside():
-    m = WindModel(WindParams(), 0.01, 80.0)
+    m = WindModel(_params(), 0.01, 80.0)
     inside = (m.t >= 20.0 - 1e-9) & (m.t <= 60.0 + 1e-9)
     assert inside.sum() == 4001  # 20.00 ... 60.00 inclusive
     np.testing.assert_array_equal(m.gate, inside.astype(float))
@@ -354,7 +357,7 @@ def test_mean_wind_linear_interpolation():
 
 def test_wind_aligned_axes_rotate_the_ned_gusts_by_the_mean_azimuth():
     ned = WindModel(_params(gust_axes="ned"), 0.05, 200.0)
-    aligned = WindModel(WindParams(), 0.05, 200.0)
+    aligned = WindModel(_params(), 0.05, 200.0)
     np.testing.assert_array_equal(ned.gust, ned.gust_uvw)
     np.testing.assert_array_equal(aligned.gust_uvw, ned.gust_uvw)
     assert aligned.azimuth == pytest.approx(math.pi / 4)
@@ -366,7 +369,7 @@ def test_wind_aligned_axes_rotate_the_ned_gusts_by_the_mean_azimuth():
 
 
 def test_airspeed_scale_lengths_and_sigmas_follow_the_params():
-    m = WindModel(WindParams(), 0.05, 10.0)
+    m = WindModel(_params(), 0.05, 10.0)
     assert m.airspeed == pytest.approx(V_PAPER)
     assert m.scale_lengths == pytest.approx((23.055, 11.527, 1.524), abs=1e-3)
     assert m.sigmas == pytest.approx((2.9445, 2.9445, 1.5), abs=1e-4)
@@ -381,7 +384,7 @@ def test_airspeed_scale_lengths_and_sigmas_follow_the_params():
 
 
 def test_turbulence_scale_scales_the_gust_exactly():
-    one = WindModel(WindParams(), 0.05, 100.0)
+    one = WindModel(_params(), 0.05, 100.0)
     two = WindModel(_params(turbulence_scale=2.0), 0.05, 100.0)
     np.testing.assert_allclose(two.gust, 2.0 * one.gust, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(two.mean, one.mean)
@@ -398,7 +401,7 @@ def test_disabled_wind_is_all_zero():
 
 
 def test_sample_holds_on_the_grid_and_clamps_past_the_end():
-    m = WindModel(WindParams(), 0.01, 80.0)
+    m = WindModel(_params(), 0.01, 80.0)
     s = m.sample(30.0)
     k = 3000
     assert isinstance(s, WindSample) and s.t == 30.0
@@ -419,9 +422,9 @@ def test_sample_holds_on_the_grid_and_clamps_past_the_end():
 
 def test_model_arguments_are_checked():
     with pytest.raises(ValueError, match="dt = "):
-        WindModel(WindParams(), 0.0, 10.0)
+        WindModel(_params(), 0.0, 10.0)
     with pytest.raises(ValueError, match="duration = "):
-        WindModel(WindParams(), 0.01, float("inf"))
+        WindModel(_params(), 0.01, float("inf"))
 
 
 def test_simulate_filter_draw_order(rng):
