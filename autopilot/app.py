@@ -29,6 +29,7 @@ from typing import Callable
 from autopilot import lockstep as ls
 from autopilot.core import AutopilotCore
 from autopilot.mavlink_endpoint import MavlinkEndpoint, UdpLink, load_signing_key
+from flightcore.process import set_cv_threads
 from flightcore.stage_timer import OFF, StageTimer
 from autopilot.tlog import TlogWriter
 from flightcore import wire
@@ -445,17 +446,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "0 = OpenCV's default)")
 
 
-def _set_cv_threads(n: int | None) -> None:
-    """OpenCV's worker threads for this process (a process-wide setting, so only the CLI sets it)."""
-    if n is None or n == 0:
-        return
-    if n < 0:
-        raise ConfigError(f"--cv-threads {n}: must be >= 0")
-    import cv2
-
-    cv2.setNumThreads(n)
-
-
 def main(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -466,7 +456,7 @@ def main(args: argparse.Namespace) -> int:
     if root.level > logging.INFO or root.level == logging.NOTSET:
         root.setLevel(logging.INFO)
     try:
-        _set_cv_threads(getattr(args, "cv_threads", 1))
+        set_cv_threads(getattr(args, "cv_threads", 1))
         scenario = load_scenario(args.scenario, args.set)
         key = None
         if args.signing_key:

@@ -46,6 +46,7 @@ from companion.attitude_buffer import AttitudeHistory, AttitudeSample, History
 from companion.calibration import Calibration, load_calibration
 from companion.camera_sources import DEFAULT_ZENOH_CONNECT, CameraSource, Frame, open_camera, open_zenoh
 from companion.offboard import LinkConfig, OffboardClient, check_guided_options, load_signing_key
+from flightcore.process import set_cv_threads
 from flightcore.stage_timer import OFF, StageTimer
 
 log = logging.getLogger(__name__)
@@ -687,19 +688,8 @@ def options_from_args(args: argparse.Namespace) -> CompanionOptions:
                             stage_stats=getattr(args, "stage_stats", None))
 
 
-def _set_cv_threads(n: int | None) -> None:
-    """OpenCV's worker threads for this process (a process-wide setting, so only the CLI sets it)."""
-    if n is None or n == 0:
-        return
-    if n < 0:
-        raise ConfigError(f"--cv-threads {n}: must be >= 0")
-    import cv2
-
-    cv2.setNumThreads(n)
-
-
 def main(args: argparse.Namespace) -> int:
-    _set_cv_threads(getattr(args, "cv_threads", 1))
+    set_cv_threads(getattr(args, "cv_threads", 1))
     opts = options_from_args(args)
 
     def _term(signum: int, _frame: Any) -> None:

@@ -1,0 +1,19 @@
+"""Process-wide settings both entry points (plant, companion) apply once, from their CLI."""
+
+from __future__ import annotations
+
+from flightcore.errors import ConfigError
+
+
+def set_cv_threads(n: int | None) -> None:
+    """OpenCV's worker threads for this process; None or 0 keeps OpenCV's default.
+
+    In lockstep the other process needs the other core, so both CLIs default to 1.
+    """
+    if n is None or n == 0:
+        return
+    if n < 0:
+        raise ConfigError(f"--cv-threads {n}: must be >= 0")
+    import cv2
+
+    cv2.setNumThreads(n)
