@@ -590,6 +590,11 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
     except KeyboardInterrupt:
         summary.reason = "interrupted"
         log.info("interrupted: stopping")
+    except (CameraError, LinkTimeout) as exc:
+        # Logged here, while companion.log is still attached, then raised for the exit code.
+        summary.reason = f"{'camera' if isinstance(exc, CameraError) else 'autopilot link'} failed: {exc}"
+        log.error("%s", exc)
+        raise
     finally:
         if comp is not None:
             summary.final_phase = comp.engage.phase
@@ -698,11 +703,9 @@ def main(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, _term)
     try:
         summary = run(opts)
-    except LinkTimeout as exc:
-        log.error("%s", exc)
-        return 3
-    except CameraError as exc:
-        log.error("%s", exc)
+    except LinkTimeout:
+        return 3  # logged by run()
+    except CameraError:
         return 4
     finally:
         signal.signal(signal.SIGTERM, previous)
