@@ -50,3 +50,17 @@ def test_nominal_intrinsics_of_the_paper_camera(paper):
     # f = 3.04 mm on a 3.68 x 2.76 mm sensor at 640 x 480: 528.7 px both ways
     assert fx == pytest.approx(0.00304 * 640 / 0.00368) == pytest.approx(528.6957, abs=1e-4)
     assert fy == pytest.approx(fx) and (cx, cy) == (320.0, 240.0)
+
+
+def test_missing_camera_exits_4_within_seconds_and_says_so_in_the_log(tmp_path):
+    # A missing camera is a clear error naming it, in companion.log too, never a hang.
+    import subprocess
+    import sys
+
+    # (the subprocess timeout is the hang guard, not a speed assertion)
+    r = subprocess.run([sys.executable, "-m", "companion", "--camera", f"file:{tmp_path}/none.mp4",
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 4
+    log_text = (tmp_path / "out" / "companion.log").read_text()
+    assert f"camera file:{tmp_path}/none.mp4: no such file" in log_text
+    assert "companion finished: camera failed" in log_text
