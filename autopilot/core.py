@@ -18,7 +18,7 @@ from autopilot import modes
 from autopilot.attitude_control import AttitudeOutput, AttitudeTarget, attitude_control, initial_controller_state
 from autopilot.mavlink_endpoint import AttitudeSetpoint, VehicleSnapshot
 from autopilot.params import ParamTable
-from autopilot.position_hold import hold_position, land, level_hold_altitude
+from autopilot.position_hold import hold_integral_step, hold_position, land, level_hold_altitude
 from autopilot.thrust import ardupilot_thrust, climb_rate_thrust, px4_thrust_newton
 from flightcore.config import Scenario
 from flightcore.frames import euler_from_quat, quat_from_euler
@@ -54,6 +54,7 @@ class AutopilotCore:
         self.torque_sat_steps = 0
         self._period = [0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # n, sum T, sum tau xyz, peak T, peak |tau|
         self.home = (float(state.pos[0]), float(state.pos[1]), 0.0)
+        self.hold_bias = (0.0, 0.0, 0.0)   # HOLD's integral term, reset when a hold point is captured
         self.arm_events = 0
 
     # ------------------------------------------------------------- parameters
@@ -182,10 +183,13 @@ class AutopilotCore:
             self._accumulate(0.0, (0.0, 0.0, 0.0))
             return 0.0, (0.0, 0.0, 0.0)
         if source != modes.OFFBOARD:
+            if self.ms.hold_point is None:
+                self.hold_bias = (0.0, 0.0, 0.0)
             self.ms = modes.ensure_hold_point(self.ms, state)
             hp, hy = self.ms.hold_point, self.ms.hold_yaw
             if source == modes.HOLD:
-                self.target = hold_position(state, hp, hy, ap, sc.vehicle)
+                self.target = hold_position(state, hp, hy, ap, sc.vehicle, self.hold_bias)
+                self.hold_bias = hold_integral_step(self.hold_bias, state, hp, ap, dt)
             elif source == modes.LAND:
                 self.target = land(state, (hp[0], hp[1]), hy, ap, sc.vehicle)
             else:  # level_hold_altitude

@@ -59,10 +59,31 @@ def _hold_accel(p: float, v: float, p_hold: float, ap: AutopilotParams) -> float
 
 
 def hold_position(state: VehicleState, hold_point: tuple[float, float, float], hold_yaw: float,
-                  ap: AutopilotParams, vehicle: VehicleParams) -> AttitudeTarget:
-    """Hold a NED point [m] and heading [rad] (PX4 HOLD, ArduPilot LOITER/BRAKE)."""
-    a = tuple(_hold_accel(state.pos[i], state.vel[i], hold_point[i], ap) for i in range(3))
+                  ap: AutopilotParams, vehicle: VehicleParams,
+                  accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> AttitudeTarget:
+    """Hold a NED point [m] and heading [rad] (PX4 HOLD, ArduPilot LOITER/BRAKE).
+
+    accel_bias : the integral term [m/s^2, NED] from :func:`hold_integral_step` (zero: P-P only).
+    """
+    a = tuple(_hold_accel(state.pos[i], state.vel[i], hold_point[i], ap) + accel_bias[i] for i in range(3))
     return attitude_from_acceleration(a, hold_yaw, ap, vehicle)  # type: ignore[arg-type]
+
+
+def hold_integral_step(bias: tuple[float, float, float], state: VehicleState,
+                       hold_point: tuple[float, float, float], ap: AutopilotParams,
+                       dt: float) -> tuple[float, float, float]:
+    """Advance the hold's integral of the velocity error [m/s^2 NED] by dt [s].
+
+    bias_dot = hold_ki (v_cmd - v) with v_cmd = hold_kp (p_hold - p): the velocity loop becomes
+    PI, so a steady drag is cancelled instead of leaving F / (m kp kv) of offset. Each axis is
+    clamped at +-hold_bias_max (anti-windup).
+    """
+    lim = ap.hold_bias_max
+    out = []
+    for i in range(3):
+        v_err = ap.hold_kp * (hold_point[i] - state.pos[i]) - state.vel[i]
+        out.append(min(max(bias[i] + dt * ap.hold_ki * v_err, -lim), lim))
+    return (out[0], out[1], out[2])
 
 
 def level_hold_altitude(state: VehicleState, hold_altitude_ned_z: float, hold_yaw: float,

@@ -211,6 +211,10 @@ class AutopilotParams:
                                doc="ArduPilot climb-rate thrust semantics: full scale (WPNAV_SPEED_UP)")
     hold_kp: float = _f(1.0, "1/s", 0.0, 100.0, doc="hold-mode position gain (velocity per metre)")
     hold_kv: float = _f(1.5, "1/s", 0.0, 100.0, doc="hold-mode velocity gain (acceleration per m/s)")
+    hold_ki: float = _f(0.5, "1/s", 0.0, 100.0,
+                        doc="hold-mode integral gain on the velocity error (acceleration bias per m/s s); "
+                            "0 = the plain P-P cascade, which leaves a steady offset F/(m kp kv) under drag")
+    hold_bias_max: float = _f(3.0, "m/s^2", 0.0, 50.0, doc="anti-windup limit of the hold integral, per axis")
     hold_tilt_max: float = _f(0.35, "rad", 0.0, 1.5, lo_open=True)
     land_speed: float = _f(0.7, "m/s", 0.0, 10.0, lo_open=True)
     quaternion_tolerance: float = _f(1e-3, "-", 0.0, 1.0, lo_open=True,

@@ -177,3 +177,38 @@ def test_quaternion_of_the_state_is_consistent_with_its_euler_angles() -> None:
     for st, _ in hist[::10]:
         q = quat_from_euler(*st.euler)
         assert abs(sum(a * b for a, b in zip(q, st.quat))) == pytest.approx(1.0, abs=1e-9)
+
+
+def _fly_with_drag(force_ned, ki, duration):
+    """HOLD under a constant drag force, with the core's integral stepping as in AutopilotCore."""
+    from autopilot.position_hold import hold_integral_step
+
+    ap = dataclasses.replace(AP, hold_ki=ki)
+    hold = (0.0, 0.0, -4.0)
+    sim = physics.RigidBodySim(VEH, InitialState(position=hold), 1.0 / SC.rates.physics_hz)
+    try:
+        ctrl = initial_controller_state(SC.inner, sim.state())
+        bias = (0.0, 0.0, 0.0)
+        for _ in range(int(round(duration / DT_INNER))):
+            st = sim.state()
+            out, ctrl = attitude_control(st, hold_position(st, hold, 0.0, ap, VEH, bias), ctrl, SC.inner,
+                                         VEH, DT_INNER)
+            bias = hold_integral_step(bias, st, hold, ap, DT_INNER)
+            for _ in range(SUB):
+                sim.step(out.thrust, out.torque_B, force_ned)
+        return sim.state(), bias
+    finally:
+        sim.close()
+
+
+def test_hold_integral_cancels_a_steady_drag() -> None:
+    # GIVEN a steady 0.6 N drag north and 0.3 N down (the paper's mean wind gives 0.45 / 0.24 N),
+    # WHEN HOLD runs 40 s, THEN the P-P cascade alone sits F / (m kp kv) = 0.6 / 3 = 0.20 m off
+    # north, and with the integral the offset goes to ~0 with the bias equal to F / m.
+    force = (0.6, 0.0, 0.3)
+    pd, _ = _fly_with_drag(force, 0.0, 40.0)
+    assert pd.pos[0] == pytest.approx(0.6 / (VEH.mass * AP.hold_kp * AP.hold_kv), rel=0.05)
+    pi, bias = _fly_with_drag(force, AP.hold_ki, 40.0)
+    assert abs(pi.pos[0]) < 0.01 and abs(pi.pos[2] + 4.0) < 0.01
+    assert bias[0] == pytest.approx(-0.6 / VEH.mass, rel=0.02)
+    assert bias[2] == pytest.approx(-0.3 / VEH.mass, rel=0.02)

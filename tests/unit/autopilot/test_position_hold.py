@@ -85,3 +85,18 @@ def test_land_descends_at_land_speed() -> None:
     assert _accel_of(at_rest)[2] == pytest.approx(AP.hold_kv * AP.land_speed, abs=1e-12)  # downwards
     cruising = land(_state(vel=(0.0, 0.0, AP.land_speed)), (0.0, 0.0), 0.0, AP, VEH)
     assert cruising.thrust == pytest.approx(MG, rel=1e-12)
+
+
+def test_hold_integral_integrates_the_velocity_error_and_is_clamped():
+    from autopilot.position_hold import hold_integral_step
+    from flightcore.config import AutopilotParams
+    from flightcore.state import VehicleState
+
+    ap = AutopilotParams()
+    st = VehicleState(0.0, (1.0, 0.0, -4.0), (0.0, 0.5, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    b = hold_integral_step((0.0, 0.0, 0.0), st, (0.0, 0.0, -4.0), ap, 0.1)
+    # v_cmd = kp (p_hold - p) = (-1, 0, 0); v_err = (-1, -0.5, 0); bias = ki dt v_err
+    assert b == pytest.approx((0.5 * 0.1 * -1.0, 0.5 * 0.1 * -0.5, 0.0))
+    for _ in range(10_000):
+        b = hold_integral_step(b, st, (0.0, 0.0, -4.0), ap, 0.1)
+    assert b == pytest.approx((-ap.hold_bias_max, -ap.hold_bias_max, 0.0))
