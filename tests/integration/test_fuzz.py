@@ -104,6 +104,12 @@ def _recv(conn, mtype, cond=lambda m: True, n=20000):
     return None
 
 
+def _drain(conn, limit: int = 1_000_000) -> None:
+    for _ in range(limit):
+        if conn.recv_match(blocking=False) is None:
+            return
+
+
 def _wait_consumed(h, total: int) -> None:
     mav = h.loop.endpoint.codecs[0].mav
     for _ in range(3000):
@@ -161,11 +167,22 @@ def test_fuzz_leaves_the_plant_running_armed_and_answering(rng):
         assert after["rx_nonfinite"] - before["rx_nonfinite"] == 1000
         assert after["rx_unknown"] - before["rx_unknown"] == 1000
         assert after["setpoints_rejected"] - before["setpoints_rejected"] == 400  # 2 of 5 kinds
-        c.mav.param_request_read_send(1, 1, b"TORQUE_MAX", -1)
-        pv = _recv(c, "PARAM_VALUE", lambda m: m.param_id == "TORQUE_MAX")
+        # Our own socket queued telemetry while we only wrote: drain it, or the answers may be
+        # dropped by a full receive buffer. Then ask as a GCS does over UDP (the parameter and
+        # command protocols retry a lost request; 3 tries).
+        _drain(c)
+        pv = ack = None
+        for _ in range(3):
+            c.mav.param_request_read_send(1, 1, b"TORQUE_MAX", -1)
+            pv = _recv(c, "PARAM_VALUE", lambda m: m.param_id == "TORQUE_MAX")
+            if pv is not None:
+                break
         assert pv is not None and pv.param_value == pytest.approx(0.025)
-        c.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
-        ack = _recv(c, "COMMAND_ACK", lambda m: m.command == 31999)
+        for _ in range(3):
+            c.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+            ack = _recv(c, "COMMAND_ACK", lambda m: m.command == 31999)
+            if ack is not None:
+                break
         assert ack is not None and ack.result == M.MAV_RESULT_UNSUPPORTED
         hb = _recv(c, "HEARTBEAT")
         assert hb.base_mode & 128 and hb.custom_mode == hb0.custom_mode   # armed, same mode
