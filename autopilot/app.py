@@ -29,7 +29,7 @@ from typing import Callable
 from autopilot import lockstep as ls
 from autopilot.core import AutopilotCore
 from autopilot.mavlink_endpoint import MavlinkEndpoint, UdpLink, load_signing_key
-from flightcore.process import set_cv_threads
+from flightcore.process import add_cv_threads_argument, set_cv_threads
 from flightcore.stage_timer import OFF, StageTimer
 from autopilot.tlog import TlogWriter
 from flightcore import wire
@@ -441,9 +441,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="camera renderer (default: the scenario's; none = no frames)")
     p.add_argument("--stage-stats", type=Path, default=None, metavar="FILE",
                    help="write per-stage wall-time sums of the loop here (JSON; benchmarks/bench_e2e.py)")
-    p.add_argument("--cv-threads", type=int, default=1, metavar="N",
-                   help="OpenCV worker threads (default 1: in lockstep the other process has the other core; "
-                        "0 = OpenCV's default)")
+    add_cv_threads_argument(p)
 
 
 def main(args: argparse.Namespace) -> int:

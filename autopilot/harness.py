@@ -28,6 +28,16 @@ def client(source_component: int = wire.COMPANION_COMPID, source_system: int = w
     return conn
 
 
+def recv(conn, mtype: str, cond=lambda m: True, n: int = 20000, timeout_s: float = 5.0):
+    """The next ``mtype`` message satisfying ``cond``, skipping at most ``n`` others; None when
+    nothing of that type arrives within ``timeout_s``."""
+    for _ in range(n):
+        m = conn.recv_match(type=mtype, blocking=True, timeout=timeout_s)
+        if m is None or cond(m):
+            return m
+    return None
+
+
 class PlantThread:
     """The plant on a thread. Keyword arguments go to :class:`autopilot.app.PlantOptions`."""
 

@@ -46,7 +46,7 @@ from companion.attitude_buffer import AttitudeHistory, AttitudeSample, History
 from companion.calibration import Calibration, load_calibration
 from companion.camera_sources import DEFAULT_ZENOH_CONNECT, CameraSource, Frame, open_camera, open_zenoh
 from companion.offboard import LinkConfig, OffboardClient, check_guided_options, load_signing_key
-from flightcore.process import set_cv_threads
+from flightcore.process import add_cv_threads_argument, set_cv_threads
 from flightcore.stage_timer import OFF, StageTimer
 
 log = logging.getLogger(__name__)
@@ -668,9 +668,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a camera silent for S seconds is an error (default: %(default)s)")
     p.add_argument("--stage-stats", type=Path, default=None, metavar="FILE",
                    help="write per-stage wall-time sums of the frame loop here (JSON; benchmarks/bench_e2e.py)")
-    p.add_argument("--cv-threads", type=int, default=1, metavar="N",
-                   help="OpenCV worker threads (default 1: in lockstep the other process has the other core; "
-                        "0 = OpenCV's default)")
+    add_cv_threads_argument(p)
 
 
 def options_from_args(args: argparse.Namespace) -> CompanionOptions:

@@ -5,6 +5,13 @@ from __future__ import annotations
 from flightcore.errors import ConfigError
 
 
+def add_cv_threads_argument(parser) -> None:
+    """The ``--cv-threads N`` option both process CLIs take (see :func:`set_cv_threads`)."""
+    parser.add_argument("--cv-threads", type=int, default=1, metavar="N",
+                        help="OpenCV worker threads (default 1: in lockstep the other process has the other "
+                             "core; 0 = OpenCV's default)")
+
+
 def set_cv_threads(n: int | None) -> None:
     """OpenCV's worker threads for this process; None or 0 keeps OpenCV's default.
 

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from skyservo.run import free_port
 
 from autopilot.params import param_specs
 
@@ -26,11 +27,7 @@ SKYSERVO = [sys.executable, "-m", "skyservo.cli"]
 
 
 def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+    return free_port()
 
 
 def _wait_for(path: Path, text: str, proc, timeout_s: float) -> str:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -11,16 +10,14 @@ from pathlib import Path
 
 import pytest
 
+from skyservo.run import free_port
+
 pytestmark = pytest.mark.e2e
 SKYSERVO = [sys.executable, "-m", "skyservo.cli"]
 
 
 def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+    return free_port()
 
 
 def _plant(out: Path, *extra: str) -> subprocess.Popen:

@@ -16,6 +16,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from autopilot.harness import recv as harness_recv
 from autopilot.harness import PlantThread
 from flightcore.config import load_scenario
 
@@ -97,11 +98,7 @@ def _fuzz_frames(rng, n: int) -> tuple[list[bytes], dict[str, int]]:
 
 
 def _recv(conn, mtype, cond=lambda m: True, n=20000):
-    for _ in range(n):
-        m = conn.recv_match(type=mtype, blocking=True, timeout=5)
-        if m is None or cond(m):
-            return m
-    return None
+    return harness_recv(conn, mtype, cond, n)
 
 
 def _drain(conn, limit: int = 1_000_000) -> None:

@@ -13,6 +13,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from autopilot.harness import recv as harness_recv
 from autopilot.harness import PlantThread, echo_companion, send_setpoint
 from flightcore.config import load_scenario
 from flightcore.frames import euler_from_quat, quat_from_euler
@@ -28,11 +29,7 @@ def _scenario(*overrides):
 
 
 def _recv(conn, mtype, cond=lambda m: True, n=5000):
-    for _ in range(n):
-        m = conn.recv_match(type=mtype, blocking=True, timeout=5)
-        if m is None or cond(m):
-            return m
-    return None
+    return harness_recv(conn, mtype, cond, n)
 
 
 def _ack(conn, command, *params):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 from pymavlink import mavutil
 
+from autopilot.harness import recv as harness_recv
 from autopilot.harness import PlantThread, send_setpoint
 from autopilot.mavlink_endpoint import load_signing_key
 from flightcore.config import load_scenario
@@ -32,11 +33,7 @@ def test_key_file_formats(tmp_path):
 
 
 def _recv(conn, mtype, cond=lambda m: True, n=5000):
-    for _ in range(n):
-        m = conn.recv_match(type=mtype, blocking=True, timeout=5)
-        if m is None or cond(m):
-            return m
-    return None
+    return harness_recv(conn, mtype, cond, n)
 
 
 def test_signed_accepted_unsigned_and_wrong_key_dropped():
