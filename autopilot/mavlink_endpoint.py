@@ -26,6 +26,7 @@ from typing import Callable, Protocol
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightcore import wire
+from flightcore.mavlink_pack import MessagePacker
 from flightcore.state import VehicleState
 from autopilot.params import MAV_PARAM_TYPE_REAL32, ParamTable
 from autopilot.tlog import TlogWriter
@@ -341,6 +342,9 @@ class MavlinkEndpoint:
         self._deferred: deque = deque()   # (codec, message) parsed, not yet handled (see poll)
         self.rx_by_link = [0] * len(self.codecs)   # valid messages handled per link
         self._batch: list[list[bytes]] | None = None   # per link, while send_due collects a tick
+        self._packers: dict[type, MessagePacker] = {}
+        self._batch_log: list[bytes] = []   # tlog records of the tick being collected
+        self._truth_name = wire.TRUTH.name.encode()
         self._handlers: dict[str, Callable] = {
             "HEARTBEAT": lambda m, c: None,
             "COMMAND_LONG": self._on_command_long,
@@ -372,18 +376,46 @@ class MavlinkEndpoint:
     # ---------------------------------------------------------------- sending
 
     def _emit(self, msg, codec: _LinkCodec | None = None, truth: bool = False) -> None:
-        """Send to one link (codec) or to all; the tlog gets the message once."""
+        """Send a pymavlink message to one link (codec) or to all; the tlog gets it once."""
+        self._emit_bufs(codec, lambda c: c.pack(msg, truth))
+
+    def _emit_fields(self, msg_class: type, fields: tuple, codec: _LinkCodec | None = None,
+                     truth: bool = False) -> None:
+        """As :meth:`_emit` for a message given by class and fields: the payload is packed once
+        for all links (flightcore.mavlink_pack); signed links take pymavlink's path."""
+        if self.signing:
+            self._emit(msg_class(*fields), codec, truth)
+            return
+        pk = self._packers.get(msg_class)
+        if pk is None:
+            pk = self._packers[msg_class] = MessagePacker(msg_class)
+        payload = pk.payload(*fields)
+
+        def frame(c: _LinkCodec) -> bytes:
+            mav = c.truth if truth else c.mav
+            buf = pk.frame(payload, mav.seq, mav.srcSystem, mav.srcComponent)
+            mav.seq = (mav.seq + 1) % 256
+            mav.total_packets_sent += 1
+            mav.total_bytes_sent += len(buf)
+            return buf
+
+        self._emit_bufs(codec, frame)
+
+    def _emit_bufs(self, codec: _LinkCodec | None, pack: Callable[[_LinkCodec], bytes]) -> None:
         targets = [codec] if codec is not None else self.codecs
         logged = False
         batch = self._batch
         for c in targets:
-            buf = c.pack(msg, truth)
+            buf = pack(c)
             if batch is None:
                 c.link.send(buf)
             else:
                 batch[c.index].append(buf)
             if not logged and self.tlog is not None:
-                self.tlog.write(buf, self.clock())
+                if batch is None:
+                    self.tlog.write(buf, self.clock())
+                else:
+                    self._batch_log.append(buf)
                 logged = True
 
     def statustext(self, severity: int, text: str) -> None:
@@ -412,43 +444,44 @@ class MavlinkEndpoint:
             self._said.add(key)
             self.statustext(severity, text)
 
-    def _msg_for(self, msg_id: int, snap: VehicleSnapshot):
-        """Build one vehicle message by id from the snapshot (None if not streamable)."""
+    def _msg_for(self, msg_id: int, snap: VehicleSnapshot) -> tuple[type, tuple] | None:
+        """One vehicle message by id from the snapshot: (pymavlink class, constructor fields),
+        or None if it is not streamable."""
         s = snap.state
         ms = int(round(s.t * 1000.0))
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            return M.MAVLink_attitude_message, (ms, *s.euler, *s.omega_B)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return M.MAVLink_attitude_quaternion_message, (ms, *s.quat, *s.omega_B, (0.0, 0.0, 0.0, 0.0))
+        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return M.MAVLink_local_position_ned_message, (ms, *s.pos, *s.vel)
+        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            return M.MAVLink_attitude_target_message, (ms, 0, tuple(snap.target_q), *snap.target_rates,
+                                                       snap.target_thrust_norm)
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, snap.autopilot, snap.base_mode,
-                                               snap.custom_mode, snap.system_status, 3)
+            return M.MAVLink_heartbeat_message, (M.MAV_TYPE_QUADROTOR, snap.autopilot, snap.base_mode,
+                                                 snap.custom_mode, snap.system_status, 3)
         if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
             c = self.counters
             total = c.rx_messages + c.dropped
             drop_rate = int(round(10000 * c.dropped / total)) if total else 0
             u16 = lambda v: min(int(v), 65535)  # noqa: E731
-            return M.MAVLink_sys_status_message(SENSORS, SENSORS, HEALTH, 0, 16800, -1, 100,
-                                                drop_rate, u16(c.dropped), u16(c.rx_nonfinite),
-                                                u16(c.setpoints_rejected), u16(c.rx_signing),
-                                                u16(c.rx_unknown))
+            return M.MAVLink_sys_status_message, (SENSORS, SENSORS, HEALTH, 0, 16800, -1, 100,
+                                                  drop_rate, u16(c.dropped), u16(c.rx_nonfinite),
+                                                  u16(c.setpoints_rejected), u16(c.rx_signing),
+                                                  u16(c.rx_unknown))
         if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, snap.landed_state)
+            return M.MAVLink_extended_sys_state_message, (M.MAV_VTOL_STATE_UNDEFINED, snap.landed_state)
         if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return M.MAVLink_system_time_message(int(self.clock() * 1e6), ms)
+            return M.MAVLink_system_time_message, (int(self.clock() * 1e6), ms)
         if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
             h = snap.home
-            return M.MAVLink_home_position_message(0, 0, 0, h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
-                                                   0.0, 0.0, 0.0, int(s.t * 1e6))
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-            return M.MAVLink_attitude_message(ms, *s.euler, *s.omega_B)
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return M.MAVLink_attitude_quaternion_message(ms, *s.quat, *s.omega_B, [0.0, 0.0, 0.0, 0.0])
-        if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return M.MAVLink_local_position_ned_message(ms, *s.pos, *s.vel)
-        if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-            return M.MAVLink_attitude_target_message(ms, 0, list(snap.target_q), *snap.target_rates,
-                                                     snap.target_thrust_norm)
+            return M.MAVLink_home_position_message, (0, 0, 0, h[0], h[1], h[2], (1.0, 0.0, 0.0, 0.0),
+                                                     0.0, 0.0, 0.0, int(s.t * 1e6))
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             ver = (1 << 24 | 15 << 16 | 0 << 8 | 255) if self.personality == "px4" else (4 << 24 | 5 << 16 | 0 << 8 | 255)
-            return M.MAVLink_autopilot_version_message(CAPABILITIES, ver, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                                       0, 0, 1, [0] * 18)
+            return M.MAVLink_autopilot_version_message, (CAPABILITIES, ver, 0, 0, 0, (0,) * 8, (0,) * 8,
+                                                         (0,) * 8, 0, 0, 1, (0,) * 18)
         return None
 
     def _send_by_id(self, msg_id: int, snap: VehicleSnapshot, codec: _LinkCodec | None = None) -> bool:
@@ -458,16 +491,17 @@ class MavlinkEndpoint:
             values, wind_total = self._truth_cache[1]
             t_us = int(round(snap.state.t * 1e6))
             if msg_id == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY:
-                msg = M.MAVLink_debug_float_array_message(t_us, wire.TRUTH.name.encode(), wire.TRUTH.array_id,
-                                                          wire.TRUTH.pack(values))
+                self._emit_fields(M.MAVLink_debug_float_array_message,
+                                  (t_us, self._truth_name, wire.TRUTH.array_id, wire.TRUTH.pack(values)),
+                                  codec, truth=True)
             else:
-                msg = M.MAVLink_wind_cov_message(t_us, *wind_total, 0.0, 0.0, -snap.state.pos[2], 0.0, 0.0)
-            self._emit(msg, codec, truth=True)
+                self._emit_fields(M.MAVLink_wind_cov_message,
+                                  (t_us, *wind_total, 0.0, 0.0, -snap.state.pos[2], 0.0, 0.0), codec, truth=True)
             return True
-        msg = self._msg_for(msg_id, snap)
-        if msg is None:
+        built = self._msg_for(msg_id, snap)
+        if built is None:
             return False
-        self._emit(msg, codec)
+        self._emit_fields(*built, codec)
         return True
 
     def _interval(self, msg_id: int) -> float:
@@ -482,10 +516,13 @@ class MavlinkEndpoint:
     def send_due(self, snap: VehicleSnapshot) -> int:
         """Send every stream due at simulation time ``snap.state.t``; returns the number sent."""
         self._batch = [[] for _ in self.codecs]
+        self._batch_log = []
         try:
             return self._send_due(snap)
         finally:
             batch, self._batch = self._batch, None
+            if self.tlog is not None:
+                self.tlog.write_many(self._batch_log, self.clock())
             self._flush(batch)
 
     def _flush(self, batch: list[list[bytes]]) -> None:

@@ -46,6 +46,15 @@ class TlogWriter:
         self._f.write(tlog_record(msgbuf, t))
         self.records += 1
 
+    def write_many(self, msgbufs: list[bytes], wall_time_s: float | None = None) -> None:
+        """Write several messages with one timestamp in one ``write`` call (whole records only,
+        so a kill between two calls still leaves a log of whole messages)."""
+        if self._f is None or not msgbufs:
+            return
+        stamp = _STAMP.pack(int((self._clock() if wall_time_s is None else wall_time_s) * 1e6))
+        self._f.write(b"".join(stamp + bytes(b) for b in msgbufs))
+        self.records += len(msgbufs)
+
     def close(self) -> None:
         if self._f is not None:
             self._f.close()

@@ -11,6 +11,7 @@ No I/O here: pure packing and unpacking of bytes and float lists.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import dataclass
@@ -48,22 +49,27 @@ class ArrayLayout:
     def __post_init__(self) -> None:
         assert len(self.name) <= 10 and len(self.fields) <= DEBUG_ARRAY_LEN
 
-    @property
+    @functools.cached_property
     def names(self) -> tuple[str, ...]:
         return tuple(f[0] for f in self.fields)
+
+    @functools.cached_property
+    def _slots(self) -> dict[str, int]:
+        return {n: i for i, n in enumerate(self.names)}
 
     def index(self, name: str) -> int:
         return self.names.index(name)
 
     def pack(self, values: dict[str, float]) -> list[float]:
         """Values by name -> the 58-float data list (missing names are NaN, extras an error)."""
-        unknown = set(values) - set(self.names)
-        if unknown:
-            raise KeyError(f"{self.name}: unknown fields {sorted(unknown)}")
+        slots = self._slots
         data = [math.nan] * DEBUG_ARRAY_LEN
-        for i, n in enumerate(self.names):
-            if n in values:
-                data[i] = float(values[n])
+        try:
+            for n, v in values.items():
+                data[slots[n]] = float(v)
+        except KeyError:
+            unknown = sorted(set(values) - set(slots))
+            raise KeyError(f"{self.name}: unknown fields {unknown}") from None
         return data
 
     def unpack(self, data: list[float] | tuple[float, ...]) -> dict[str, float]:
@@ -173,19 +179,55 @@ class FrameHeader:
     cy: float
 
 
-def pack_frame(header: FrameHeader, image: np.ndarray) -> bytes:
-    """Header + raw pixels (row-major, uint8)."""
+def _frame_pixels(header: FrameHeader, image: np.ndarray) -> np.ndarray:
+    """The image as a C-contiguous uint8 array after checking it against the header."""
     code, channels = ENCODINGS[header.encoding]
     expected = (header.height, header.width) if channels == 1 else (header.height, header.width, 3)
     if image.shape != expected or image.dtype != np.uint8:
         raise ValueError(f"image shape {image.shape} {image.dtype} does not match header {expected} uint8")
+    return np.ascontiguousarray(image)
+
+
+def pack_frame_header(header: FrameHeader) -> bytes:
+    """The FRAME_HEADER_SIZE header bytes of a frame (the pixels follow them, see pack_frame)."""
+    code, channels = ENCODINGS[header.encoding]
     return _FRAME_HDR.pack(FRAME_MAGIC, FRAME_VERSION, code, channels, header.seq & 0xFFFFFFFF,
                            header.stamp_us, header.width, header.height,
-                           header.fx, header.fy, header.cx, header.cy) + image.tobytes()
+                           header.fx, header.fy, header.cx, header.cy)
 
 
-def unpack_frame(payload: bytes) -> tuple[FrameHeader, np.ndarray]:
-    """Inverse of :func:`pack_frame`; raises ValueError on a malformed payload."""
+def frame_size(header: FrameHeader) -> int:
+    """Payload size [bytes] of a frame with this header: header + width * height * channels."""
+    return FRAME_HEADER_SIZE + header.width * header.height * ENCODINGS[header.encoding][1]
+
+
+def pack_frame(header: FrameHeader, image: np.ndarray) -> bytes:
+    """Header + raw pixels (row-major, uint8), built with one copy of the pixels."""
+    pixels = _frame_pixels(header, image)
+    return b"".join((pack_frame_header(header), pixels.data))
+
+
+def pack_frame_into(buf, header: FrameHeader, image: np.ndarray) -> int:
+    """Write the :func:`pack_frame` payload into the writable buffer ``buf`` (bytearray,
+    memoryview, mmap, ...; at least :func:`frame_size` bytes, extra bytes untouched).
+    Returns the number of bytes written. Same layout as pack_frame, no intermediate copy."""
+    pixels = _frame_pixels(header, image)
+    n = frame_size(header)
+    view = memoryview(buf)
+    if view.readonly or view.nbytes < n:
+        raise ValueError(f"frame buffer of {view.nbytes} bytes{' (read-only)' if view.readonly else ''} "
+                         f"cannot hold a {n}-byte frame")
+    view = view.cast("B")
+    view[:FRAME_HEADER_SIZE] = pack_frame_header(header)
+    np.frombuffer(view, dtype=np.uint8, count=n - FRAME_HEADER_SIZE, offset=FRAME_HEADER_SIZE)[:] = pixels.reshape(-1)
+    return n
+
+
+def unpack_frame(payload) -> tuple[FrameHeader, np.ndarray]:
+    """Inverse of :func:`pack_frame`; raises ValueError on a malformed payload.
+
+    payload : bytes or another buffer (bytearray, memoryview); the image is a view into it
+    (no copy; read-only for bytes), which keeps the payload alive."""
     if len(payload) < FRAME_HEADER_SIZE:
         raise ValueError(f"frame payload of {len(payload)} bytes is shorter than the header")
     magic, ver, code, ch, seq, stamp, w, h, fx, fy, cx, cy = _FRAME_HDR.unpack_from(payload)

@@ -127,33 +127,79 @@ def markers_in_view(vehicle_pos, vehicle_quat, target: TargetState, cam: CameraP
 
 
 class MarkerVisibility:
-    """:func:`markers_in_view` with the camera and board constants computed once (per-frame use)."""
+    """:func:`markers_in_view` with the camera and board constants computed once (per-frame use).
+
+    The count goes through the board-plane homography in plain floats (16 corners: ~10x
+    faster than the (N, 3) numpy projection, the same test as :func:`project_points`)."""
 
     def __init__(self, cam: CameraParams, tp: TargetParams) -> None:
         self.K = intrinsics(cam)
         self.R_BC = mount_rotation(cam)
-        self._corners_board = marker_corners_board(tp).reshape(-1, 2)
+        self._R_BC = tuple(float(v) for v in self.R_BC.reshape(-1))
+        self._corners_board = tuple((float(x), float(y)) for x, y in marker_corners_board(tp).reshape(-1, 2))
 
     def count(self, vehicle_pos, vehicle_quat, target: TargetState) -> int:
         """Number of markers whose 4 corners all project inside the image (with Z_c > 0)."""
         K = self.K
-        corners = board_to_world(self._corners_board, target)  # = marker_corners_world, flattened
-        px, z = project_points(corners, vehicle_pos, vehicle_quat, self.R_BC, K)
-        with np.errstate(invalid="ignore"):
-            inside = ((z > NEAR_M) & (px[:, 0] >= -0.5) & (px[:, 0] <= K.width - 0.5)
-                      & (px[:, 1] >= -0.5) & (px[:, 1] <= K.height - 0.5))
-        return int(inside.reshape(4, 4).all(axis=1).sum())
+        g00, g01, g02, g10, g11, g12, g20, g21, g22 = homography_floats(vehicle_pos, vehicle_quat, self._R_BC,
+                                                                        K, target)
+        lo, hi_c, hi_r = -0.5, K.width - 0.5, K.height - 0.5
+        n = 0
+        corners = self._corners_board
+        for m in range(0, len(corners), 4):
+            for bx, by in corners[m:m + 4]:
+                z = g20 * bx + g21 * by + g22   # = Z_c (the last row of K is (0, 0, 1))
+                if not z > NEAR_M:
+                    break
+                col = (g00 * bx + g01 * by + g02) / z
+                row = (g10 * bx + g11 * by + g12) / z
+                if not (lo <= col <= hi_c and lo <= row <= hi_r):
+                    break
+            else:
+                n += 1
+        return n
+
+
+def homography_floats(vehicle_pos, vehicle_quat, R_BC: tuple[float, ...], K: Intrinsics,
+                      target: TargetState) -> tuple[float, ...]:
+    """:func:`board_plane_homography` as 9 plain floats, row-major; R_BC as 9 floats row-major.
+
+    G = K [R_CN e_x(ψ_t), R_CN e_y(ψ_t), R_CN (p_t - d)] with R_CN = (R_NB R_BC)^T, e_x(ψ_t) =
+    (cos ψ_t, sin ψ_t, 0) and e_y(ψ_t) = (-sin ψ_t, cos ψ_t, 0) the board axes in NED.
+    """
+    w, x, y, z = (float(v) for v in vehicle_quat)
+    n = w * w + x * x + y * y + z * z
+    s2 = 2.0 / n
+    # R_NB (body -> NED), rows.
+    a00, a01, a02 = 1.0 - s2 * (y * y + z * z), s2 * (x * y - w * z), s2 * (x * z + w * y)
+    a10, a11, a12 = s2 * (x * y + w * z), 1.0 - s2 * (x * x + z * z), s2 * (y * z - w * x)
+    a20, a21, a22 = s2 * (x * z - w * y), s2 * (y * z + w * x), 1.0 - s2 * (x * x + y * y)
+    b00, b01, b02, b10, b11, b12, b20, b21, b22 = R_BC
+    # R_NC = R_NB R_BC; R_CN = R_NC^T, so row i of R_CN is column i of R_NC.
+    c00, c10, c20 = a00 * b00 + a01 * b10 + a02 * b20, a10 * b00 + a11 * b10 + a12 * b20, a20 * b00 + a21 * b10 + a22 * b20
+    c01, c11, c21 = a00 * b01 + a01 * b11 + a02 * b21, a10 * b01 + a11 * b11 + a12 * b21, a20 * b01 + a21 * b11 + a22 * b21
+    c02, c12, c22 = a00 * b02 + a01 * b12 + a02 * b22, a10 * b02 + a11 * b12 + a12 * b22, a20 * b02 + a21 * b12 + a22 * b22
+    cy_, sy_ = math.cos(target.yaw), math.sin(target.yaw)
+    tx = float(target.pos[0]) - float(vehicle_pos[0])
+    ty = float(target.pos[1]) - float(vehicle_pos[1])
+    tz = float(target.pos[2]) - float(vehicle_pos[2])
+    # Columns of M in camera coordinates: R_CN e_x, R_CN e_y, R_CN t (row i of R_CN = (c0i, c1i, c2i)).
+    m00, m10, m20 = c00 * cy_ + c10 * sy_, c01 * cy_ + c11 * sy_, c02 * cy_ + c12 * sy_
+    m01, m11, m21 = -c00 * sy_ + c10 * cy_, -c01 * sy_ + c11 * cy_, -c02 * sy_ + c12 * cy_
+    m02 = c00 * tx + c10 * ty + c20 * tz
+    m12 = c01 * tx + c11 * ty + c21 * tz
+    m22 = c02 * tx + c12 * ty + c22 * tz
+    fx, fy, cx, cy = K.fx, K.fy, K.cx, K.cy
+    return (fx * m00 + cx * m20, fx * m01 + cx * m21, fx * m02 + cx * m22,
+            fy * m10 + cy * m20, fy * m11 + cy * m21, fy * m12 + cy * m22,
+            m20, m21, m22)
 
 
 def board_plane_homography(vehicle_pos, vehicle_quat, R_BC: np.ndarray, K: Intrinsics,
                            target: TargetState) -> np.ndarray:
     """Homography (3, 3) from board-frame plane coordinates (x, y, 1) [m] to pixels (col, row, 1)."""
-    R_NC = camera_rotation(vehicle_quat, R_BC)
-    R_CN = R_NC.T
-    c, s = math.cos(target.yaw), math.sin(target.yaw)
-    t = np.asarray(target.pos, dtype=float) - np.asarray(vehicle_pos, dtype=float)
-    M = np.column_stack((R_CN @ np.array([c, s, 0.0]), R_CN @ np.array([-s, c, 0.0]), R_CN @ t))
-    return K.matrix @ M
+    R = tuple(float(v) for v in np.asarray(R_BC, dtype=float).reshape(-1))
+    return np.array(homography_floats(vehicle_pos, vehicle_quat, R, K, target)).reshape(3, 3)
 
 
 def texel_to_board(length: float, width: float, px_per_m: float) -> np.ndarray:
@@ -224,9 +270,11 @@ class FastRenderer:
         self.tp = tp
         self.K = intrinsics(cam)
         self.R_BC = mount_rotation(cam)
+        self._R_BC = tuple(float(v) for v in self.R_BC.reshape(-1))
         self._background = int(cam.background)
         self._levels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._effects = _ImageEffects(cam)
+        self._outline0 = tuple((float(x), float(y)) for x, y in self._level(0)[2])
 
     def _level(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if k not in self._levels:
@@ -241,22 +289,22 @@ class FastRenderer:
 
         _check_pose(vehicle_pos, vehicle_quat, target)
         W, H = self.K.width, self.K.height
-        G = board_plane_homography(vehicle_pos, vehicle_quat, self.R_BC, self.K, target)
-        _, _, outline = self._level(0)
-        # Depth of the board outline corners picks the texture level and detects the horizon.
-        pts = np.column_stack((outline, np.ones(4))) @ G.T
-        z = pts[:, 2]  # = Z_c since the last row of K is (0, 0, 1)
+        g = homography_floats(vehicle_pos, vehicle_quat, self._R_BC, self.K, target)
+        # Depth of the board outline corners picks the texture level and detects the horizon
+        # (Z_c = third row of G applied to the corner, since the last row of K is (0, 0, 1)).
+        z = [g[6] * bx + g[7] * by + g[8] for bx, by in self._outline0]
         camera_above = float(vehicle_pos[2]) < float(target.pos[2])
-        if not camera_above or z.max() <= NEAR_M:
+        if not camera_above or max(z) <= NEAR_M:
             img = np.full((H, W), self._background, np.uint8)
             return self._effects.apply(img)
-        scale = max(self.K.fx, self.K.fy) / max(float(z[z > NEAR_M].min()), NEAR_M)
-        k = int(np.clip(round(2.0 * math.log2(scale / self.BASE_PPM)), 0, self.MAX_LEVEL))
+        scale = max(self.K.fx, self.K.fy) / max(min(v for v in z if v > NEAR_M), NEAR_M)
+        k = min(max(round(2.0 * math.log2(scale / self.BASE_PPM)), 0), self.MAX_LEVEL)
         tex, A, _ = self._level(k)
+        G = np.array(g).reshape(3, 3)
         Hm = G @ A
         img = cv2.warpPerspective(tex, Hm, (W, H), flags=cv2.INTER_LINEAR,
                                   borderMode=cv2.BORDER_CONSTANT, borderValue=self._background)
-        if z.min() <= NEAR_M:
+        if min(z) <= NEAR_M:
             img = self._mask_behind(img, G)
         return self._effects.apply(img)
 

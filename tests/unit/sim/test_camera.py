@@ -85,6 +85,37 @@ def test_markers_in_view_counts() -> None:
     assert markers_in_view(pos, LEVEL, tgt, cam, tp) == 1
 
 
+def test_visibility_and_homography_agree_with_the_point_projection() -> None:
+    """The plain-float homography path (MarkerVisibility, FastRenderer) against project_points
+    (numpy, R_NC from flightcore.frames) over random poses, tilted mounts included."""
+    from sim.camera import MarkerVisibility
+    from sim.target import board_to_world, marker_corners_board
+
+    rng = np.random.default_rng(7)
+    tp = TargetParams()
+    counts = set()
+    for i in range(300):
+        cam = CameraParams(mount_rpy=(0.0, 0.0, 0.0) if i % 2 else tuple(rng.uniform(-0.2, 0.2, 3)))
+        K, R_BC = intrinsics(cam), mount_rotation(cam)
+        tgt = target_state(float(rng.uniform(0, 60)), tp)
+        pos = (tgt.pos[0] + rng.uniform(-2.5, 2.5), tgt.pos[1] + rng.uniform(-2.5, 2.5), -rng.uniform(1.0, 6.0))
+        quat = quat_from_euler(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi))
+        corners = board_to_world(marker_corners_board(tp).reshape(-1, 2), tgt)
+        px, z = project_points(corners, pos, quat, R_BC, K)
+        with np.errstate(invalid="ignore"):
+            inside = ((z > 1e-3) & (px[:, 0] >= -0.5) & (px[:, 0] <= K.width - 0.5)
+                      & (px[:, 1] >= -0.5) & (px[:, 1] <= K.height - 0.5))
+        expected = int(inside.reshape(4, 4).all(axis=1).sum())
+        assert MarkerVisibility(cam, tp).count(pos, quat, tgt) == expected
+        counts.add(expected)
+        G = board_plane_homography(pos, quat, R_BC, K, tgt)
+        h = np.column_stack((marker_corners_board(tp).reshape(-1, 2), np.ones(16))) @ G.T
+        np.testing.assert_allclose(h[:, 2], z, rtol=1e-12, atol=1e-12)
+        ok = z > 1e-3
+        np.testing.assert_allclose(h[ok, :2] / h[ok, 2:], px[ok], rtol=1e-12, atol=1e-9)
+    assert counts == {0, 1, 2, 3, 4}   # every partial-view case was exercised
+
+
 def _raycast_board_mask(cam: CameraParams, tp: TargetParams, pos, quat, target) -> np.ndarray:
     """Pixels whose ray meets the board rectangle in front of the camera (brute force)."""
     K = intrinsics(cam)

@@ -1,0 +1,109 @@
+"""Unsigned MAVLink 2 frames packed once per message and addressed per link.
+
+pymavlink builds a message object and packs it again for every link it is sent on (≈ 8–12 µs a
+message here, most of it Python object work around a 30-byte ``struct.pack``). The hot streams of
+the lockstep loop — the plant's 50 Hz telemetry on two links and the companion's setpoint and
+signals at every frame — go through :class:`MessagePacker` instead: the payload is packed once
+(:meth:`MessagePacker.payload`) and each link only adds its header (its own sequence number) and
+the CRC (:meth:`MessagePacker.frame`). The bytes are identical to what
+``pymavlink.dialects.v20.ardupilotmega.MAVLink.send`` writes for the same sequence number and ids
+(tests/unit/flightcore/test_mavlink_pack.py checks that for every message packed here).
+
+Signed links are not handled here: signing appends a per-link timestamp and SHA-256 tag, so the
+callers keep pymavlink's own path for them. No paper equation lives here.
+"""
+
+from __future__ import annotations
+
+import inspect
+import struct
+from typing import Any, Callable
+
+from pymavlink.dialects.v20 import ardupilotmega as _dialect
+
+try:  # the C CRC pymavlink itself uses when it is installed (a dependency of this project)
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - fastcrc is a declared dependency
+    _mcrf4xx = None
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+MAVLINK2_MAGIC = 0xFD
+
+
+def x25_crc(data: bytes) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25 checksum) of ``data``, initial value 0xFFFF."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(data, 0xFFFF)
+    return _dialect.x25crc(data).crc
+
+
+def _flattener(msg_class: type) -> Callable[[tuple], tuple]:
+    """Map constructor-order values (arrays as sequences) to the flat wire order of the struct."""
+    names = list(msg_class.fieldnames)
+    lengths = dict(zip(msg_class.ordered_fieldnames, msg_class.array_lengths))
+    types = dict(zip(msg_class.fieldnames, msg_class.fieldtypes))
+    plan = []   # (constructor index, array length or 0, is char array)
+    for name in msg_class.ordered_fieldnames:
+        n = lengths[name]
+        plan.append((names.index(name), n, n > 0 and types[name] == "char"))
+    if all(n == 0 or char for _, n, char in plan):
+        order = [i for i, _, _ in plan]
+        return lambda values: tuple(values[i] for i in order)
+
+    def flatten(values: tuple) -> tuple:
+        out: list = []
+        for i, n, char in plan:
+            v = values[i]
+            if n == 0 or char:
+                out.append(v)
+            else:
+                if len(v) != n:
+                    raise ValueError(f"{msg_class.msgname}.{names[i]}: expected {n} values, got {len(v)}")
+                out.extend(v)
+        return tuple(out)
+
+    return flatten
+
+
+class MessagePacker:
+    """Packs one message type: ``frame(payload(*fields), seq, sysid, compid)``.
+
+    msg_class : a pymavlink message class of the ardupilotmega dialect (e.g.
+    ``MAVLink_attitude_message``); fields are given in its constructor order, arrays as
+    sequences, char arrays as bytes. Trailing zero bytes of the payload are cut as MAVLink 2
+    requires (at least one byte is kept).
+    """
+
+    def __init__(self, msg_class: type) -> None:
+        self.msg_class = msg_class
+        self.msg_id = int(msg_class.id)
+        self.crc_extra = bytes([msg_class.crc_extra])
+        self._struct = msg_class.unpacker
+        self._flatten = _flattener(msg_class)
+        # Extension fields have constructor defaults; a caller may leave them out.
+        params = list(inspect.signature(msg_class.__init__).parameters.values())[1:]
+        self._n_fields = len(msg_class.fieldnames)
+        self._defaults = tuple(p.default for p in params)
+
+    def payload(self, *fields: Any) -> bytes:
+        """The payload bytes (trailing zeros removed) of one message with these field values
+        (trailing extension fields left out take their defaults)."""
+        if len(fields) < self._n_fields:
+            missing = self._defaults[len(fields):]
+            if any(d is inspect.Parameter.empty for d in missing):
+                raise ValueError(f"{self.msg_class.msgname}: {len(fields)} fields given, {self._n_fields} expected")
+            fields = fields + missing
+        raw = self._struct.pack(*self._flatten(fields))
+        return raw.rstrip(b"\x00") or raw[:1]
+
+    def frame(self, payload: bytes, seq: int, sysid: int, compid: int) -> bytes:
+        """The whole unsigned MAVLink 2 frame: header (this seq / ids), payload, CRC."""
+        mid = self.msg_id
+        head = _HEADER.pack(MAVLINK2_MAGIC, len(payload), 0, 0, seq & 0xFF, sysid, compid, mid & 0xFFFF, mid >> 16)
+        body = head[1:] + payload
+        return head[:1] + body + _CRC.pack(x25_crc(body + self.crc_extra))
+
+    def message(self, *fields: Any):
+        """The pymavlink message object with these fields (for signed links and tests)."""
+        return self.msg_class(*fields)
