@@ -267,6 +267,7 @@ class OffboardClient:
         self._statustext_id = 0
         self.skipped = 0   # datagrams logged without decoding (skip_msg_ids, truth component)
         self.through_ms: int | None = None   # newest autopilot ATTITUDE stamp read under poll(until_ms)
+        self._packers: dict[type, Any] = {}  # flightcore.mavlink_pack.MessagePacker by message class
 
     # -- lifecycle --------------------------------------------------------------------------
 
@@ -353,20 +354,48 @@ class OffboardClient:
                                             MAV_STATE_ACTIVE))
             self._last_hb_sent = self._clock()
 
+    def _send_fields(self, msg_class: type, fields: tuple) -> None:
+        """Send a message given by class and constructor fields: packed by
+        flightcore.mavlink_pack (same bytes as pymavlink, a third of the cost) on an unsigned
+        link, by pymavlink when signing."""
+        conn = self._conn
+        if conn is None:
+            return
+        if self.cfg.signing_key is not None:
+            self._send(msg_class(*fields))
+            return
+        pk = self._packers.get(msg_class)
+        if pk is None:
+            from flightcore.mavlink_pack import MessagePacker   # imports pymavlink: after configure()
+
+            pk = self._packers[msg_class] = MessagePacker(msg_class)
+        mav = conn.mav
+        buf = pk.frame(pk.payload(*fields), mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        try:
+            conn.write(buf)
+        except OSError as exc:
+            self._link_failed(exc)
+            return
+        self.sent += 1
+        self._log_raw(buf)
+
     def send_attitude_target(self, time_boot_ms: int, q: tuple[float, float, float, float], thrust_norm: float) -> None:
         """SET_ATTITUDE_TARGET: q NED -> FRD (w, x, y, z), thrust 0..1, type_mask 7."""
-        mav = self._mav
-        if mav is not None:
-            self._send(mav.set_attitude_target_encode(
-                int(time_boot_ms) & 0xFFFFFFFF, self.cfg.target_system, self.cfg.target_component,
-                TYPE_MASK_ATTITUDE_THRUST, [float(c) for c in q], 0.0, 0.0, 0.0, float(thrust_norm)))
+        from pymavlink.dialects.v20.ardupilotmega import MAVLink_set_attitude_target_message
+
+        self._send_fields(MAVLink_set_attitude_target_message, (
+            int(time_boot_ms) & 0xFFFFFFFF, self.cfg.target_system, self.cfg.target_component,
+            TYPE_MASK_ATTITUDE_THRUST, tuple(float(c) for c in q), 0.0, 0.0, 0.0, float(thrust_norm)))
 
     def send_debug_array(self, layout: wire.ArrayLayout, time_usec: int, values: dict[str, float]) -> None:
         """DEBUG_FLOAT_ARRAY packed by field name (``layout.pack``)."""
-        mav = self._mav
-        if mav is not None:
-            self._send(mav.debug_float_array_encode(int(time_usec), layout.name.encode(), layout.array_id,
-                                                    layout.pack(values)))
+        from pymavlink.dialects.v20.ardupilotmega import MAVLink_debug_float_array_message
+
+        self._send_fields(MAVLink_debug_float_array_message,
+                          (int(time_usec), layout.name.encode(), layout.array_id, layout.pack(values)))
 
     def send_statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT; texts over 50 characters go out as MAVLink 2 chunks (shared id, chunk_seq 0, 1, ...)."""
