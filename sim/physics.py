@@ -27,14 +27,16 @@ positions ½ a t h too far (first order). Measured at h = 1/400 s (the scenario'
 above the 0.1 % requirement. PyBullet 3.2.7 exposes no gyroscopic-integration flag for
 multibodies, so each :meth:`RigidBodySim.step` of ``dt`` runs ``substeps`` = 4 Bullet steps of
 h = dt/4 = 1/1600 s, which gives 0.057 % / 0.032 % over 10 s. Before each internal step the
-wrench is re-applied (Bullet clears it after every step) with the thrust and torque rotated by
-the *current* attitude, so T and τ are held in the body frame and δ in NED over dt (zero-order
-hold, as the autopilot holds them). Holding the rotated wrench over all of dt instead
+thrust and torque are re-applied (Bullet clears them after every step) in the body frame
+(LINK_FRAME, so Bullet rotates them by the *current* attitude), and δ enters once per dt as part
+of the uniform field, g + δ/m at the centre of mass: T and τ are held in the body frame and δ in
+NED over dt (zero-order hold, as the autopilot holds them), with no Python work per internal
+step beyond the two calls (≈ 28 µs a step instead of ≈ 49 µs with the rotation done here). Holding the rotated wrench over all of dt instead
 (``numSubSteps``) leaves an O(ω dt) error that does not shrink with h. With the per-substep
 rotation the difference to the RK4 reference (sim/rigid_body.py) is first order in h and
-halves when ``substeps`` doubles (tests/integration/test_physics.py). Cost: median ≈ 26 µs
-per step on the reference machine (≈ 10 µs with substeps = 1; the always-overlapping ground
-plane's narrow phase is most of Bullet's share), i.e. ≈ 0.8 s of CPU per 80 s flight at 400 Hz.
+halves when ``substeps`` doubles (tests/integration/test_physics.py). The always-overlapping
+ground plane's narrow phase is most of Bullet's share of a step (benchmarks/bench_components.py
+has the cost per step).
 
 Sleeping (deactivation) is disabled, since Bullet may otherwise put a body that thrust holds
 still to sleep (by default after 2 s below its sleep thresholds); Bullet's default damping
@@ -171,6 +173,7 @@ class RigidBodySim:
         self._closed = False
         cid = self.client_id
         p.setGravity(0.0, 0.0, vehicle.gravity, physicsClientId=cid)          # NED: gravity along +z
+        self._field = (0.0, 0.0, float(vehicle.gravity))   # the field now set: g + δ/m (see step)
         p.setPhysicsEngineParameter(fixedTimeStep=self.dt / substeps, numSubSteps=1, physicsClientId=cid)
         plane = p.createCollisionShape(p.GEOM_PLANE, planeNormal=[0.0, 0.0, -1.0], physicsClientId=cid)
         self.ground_id: int = p.createMultiBody(0.0, plane, -1, [0.0, 0.0, 0.0], physicsClientId=cid)
@@ -284,20 +287,22 @@ class RigidBodySim:
         # approach speed is the larger of the last two pre-step speeds.
         approach = max(vz_before, self._vz_prev)
         self._vz_prev = vz_before
-        T = float(thrust)
-        tau_B = (float(torque_B[0]), float(torque_B[1]), float(torque_B[2]))
-        dx, dy, dz = float(force_ned[0]), float(force_ned[1]), float(force_ned[2])
-        for i in range(self.substeps):
-            if i:
-                pos, q_xyzw = p.getBasePositionAndOrientation(body, physicsClientId=cid)
-                q = quat_from_bullet(q_xyzw)
-            w, x, y, z = q
-            # −T e3 in body, rotated to NED (−T times the third column of R), plus drag δ.
-            force = (-T * 2.0 * (x * z + w * y) + dx,
-                     -T * 2.0 * (y * z - w * x) + dy,
-                     -T * (1.0 - 2.0 * (x * x + y * y)) + dz)
-            p.applyExternalForce(body, -1, force, pos, p.WORLD_FRAME, physicsClientId=cid)
-            p.applyExternalTorque(body, -1, rotate_body_to_ned(q, tau_B), p.WORLD_FRAME, physicsClientId=cid)
+        thrust_B = [0.0, 0.0, -float(thrust)]
+        tau_B = [float(torque_B[0]), float(torque_B[1]), float(torque_B[2])]
+        # δ is uniform over the body and held in NED over dt: it enters as part of the world's
+        # field, g + δ/m, which Bullet applies at the centre of mass at every internal step
+        # (m g + δ exactly, no lever arm; the ground is static). Thrust and torque go in the body
+        # frame (LINK_FRAME): Bullet rotates them by the attitude of each internal step, in C.
+        m = self.vehicle.mass
+        field = (float(force_ned[0]) / m, float(force_ned[1]) / m, self.vehicle.gravity + float(force_ned[2]) / m)
+        if field != self._field:
+            p.setGravity(*field, physicsClientId=cid)
+            self._field = field
+        origin = (0.0, 0.0, 0.0)
+        link = p.LINK_FRAME
+        for _ in range(self.substeps):
+            p.applyExternalForce(body, -1, thrust_B, origin, link, physicsClientId=cid)
+            p.applyExternalTorque(body, -1, tau_B, link, physicsClientId=cid)
             p.stepSimulation(physicsClientId=cid)
         self._n += 1
         self._pose_cache = None
