@@ -35,13 +35,62 @@ REFINE_WIN_CELLS = 1.0
 #: four markers; 640x480 at 5 m with 0.15 m markers 86 % -> 100 %).
 PIXELS_PER_CELL = 8
 
+#: Sub-pixel refinement runs to convergence: it stops when a corner moves less than
+#: REFINE_EPS_PX (OpenCV default 0.1 px, at most 30 iterations). The refined corner then no longer
+#: depends on which threshold window's contour started it (window 3 alone vs 3/13/23: corners
+#: differ by up to 0.13 px with the default, 3e-4 px with 1e-4), so a region searched with the
+#: single ROI_FAST_WINDOW gives the full-frame corners. Cost measured +0.03-0.05 ms per frame
+#: with four markers (640x480, 0.15 m markers at 2.5-4 m).
+REFINE_EPS_PX = 1e-4
+REFINE_MAX_ITER = 200
+
+#: Adaptive-threshold windows of the full search (OpenCV's default 3, 13, 23 px): each window
+#: alone finds all four 0.15 m markers at 5 m (16 px, 640x480, tilted/yawed views, 100 frames) in
+#: only 62-81 % of the frames, all three together in 100 %. Each window costs a box filter and
+#: a contour pass over the searched pixels (measured on the whole 640x480 frame with no marker:
+#: 0.35 / 0.55 / 0.59 ms for 3 / 13 / 23 alone, 1.3 ms for all three, one cv2 thread).
+THRESH_WIN_MIN = 3
+THRESH_WIN_MAX = 23
+THRESH_WIN_STEP = 10
+
 #: Region of interest around the previous frame's markers (:meth:`ArucoDetector.detect_tracked`):
 #: their bounding box grown by ROI_MARGIN_REL of its larger side plus ROI_MARGIN_PX on every
 #: side. At 50 Hz the board moves a few pixels per frame (a 1 rad/s tilt rate is 10 px per frame
-#: at 640x480); whatever leaves the region is caught by the full-frame fallback. The margin also
-#: keeps ArUco's adaptive-threshold windows (<= 23 px) clear of the crop edge.
+#: at 640x480); whatever leaves the region is caught by the full search. The margin also keeps
+#: ArUco's adaptive-threshold windows (<= 23 px) clear of the crop edge.
 ROI_MARGIN_PX = 24
 ROI_MARGIN_REL = 0.15
+
+#: The region is searched with the single threshold window ROI_FAST_WINDOW when every marker of
+#: the previous frame was at least ROI_FAST_MIN_SIDE_PX wide (shortest side), with all three
+#: windows otherwise. Window 3 alone found all four markers in 100 % of the frames down to
+#: 19.8 px (0.15 m at 4 m, 640x480; 95 % at 17.6 px, 81 % at 15.9 px; 100 frames each, tilted
+#: and yawed views), also with blur 0.7 px and noise 2 grey levels, and it is the cheapest window
+#: (measured region search: 0.29 instead of 0.50 ms at 2.5 m, 0.23 instead of 0.40 ms at 4 m). A
+#: region that misses a marker falls back to the full search, so the choice costs time, never a
+#: marker: at >= 95 % the expected cost stays well below the three-window region's.
+ROI_FAST_WINDOW = 3
+ROI_FAST_MIN_SIDE_PX = 18.0
+
+#: Extra pixels kept around the image content (pixels that differ from the background value,
+#: :func:`content_window`) beyond the 2 x (largest threshold window // 2) that make the cropped
+#: search exact.
+CONTENT_PAD_PX = 2
+
+
+def content_window(gray: np.ndarray, pad: int) -> tuple[int, int, int, int] | None:
+    """Smallest window (c0, r0, c1, r1) (half-open) outside which ``gray`` is one constant value.
+
+    The value is the median of the four image corners (any value keeps the result correct; a
+    background value makes the window small). The window is grown by ``pad`` pixels on every
+    side and clipped to the image; None when the whole image is that one value.
+    """
+    h, w = gray.shape
+    v = int(np.median((gray[0, 0], gray[0, w - 1], gray[h - 1, 0], gray[h - 1, w - 1])))
+    x, y, bw, bh = cv2.boundingRect(cv2.compare(gray, v, cv2.CMP_NE))
+    if bw == 0 or bh == 0:
+        return None
+    return max(0, x - pad), max(0, y - pad), min(w, x + bw + pad), min(h, y + bh + pad)
 
 
 @dataclass(frozen=True)
@@ -90,11 +139,25 @@ def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
 class ArucoDetector:
     """cv2.aruco.ArucoDetector for one dictionary, keeping only the configured ids.
 
-    refine: sub-pixel corner refinement (CORNER_REFINE_SUBPIX). Duplicate detections of one id
-    (e.g. a second, foreign board) are counted in ``duplicates`` and logged; the first is kept.
+    refine: sub-pixel corner refinement (CORNER_REFINE_SUBPIX, run to convergence). Duplicate
+    detections of one id (e.g. a second, foreign board) are counted in ``duplicates`` and logged;
+    the first is kept.
+
+    content_crop: the full search (:meth:`detect`, and :meth:`detect_tracked` without a usable
+    region) looks only at the window of the image that differs from its background value
+    (:func:`content_window`) grown by 2 x (largest threshold window // 2) + CONTENT_PAD_PX. This
+    is exact: outside the content every pixel has the background value, so no pixel further than
+    one half-window from the content passes the adaptive threshold, and every pixel within one
+    half-window of it sees its whole threshold window inside the crop; the crop therefore holds
+    the same binary image, contours, candidates and corners as the whole frame (to float
+    rounding; the size-relative perimeter limits are rescaled to the whole image). A uniform
+    image is answered without calling OpenCV's detector. It pays on rendered frames with a
+    uniform background (fast renderer, TinyRenderer board-only); on a camera image with noise the
+    window is the whole image and only the check's cost (~0.05 ms at 640x480) is added.
     """
 
-    def __init__(self, dictionary: str, marker_ids: tuple[int, ...], refine: bool = True):
+    def __init__(self, dictionary: str, marker_ids: tuple[int, ...], refine: bool = True,
+                 content_crop: bool = True):
         try:
             dict_id = getattr(cv2.aruco, dictionary)
         except AttributeError:
@@ -104,8 +167,12 @@ class ArucoDetector:
             raise ValueError(f"marker_ids = {marker_ids!r} must be non-empty and distinct")
         self.dictionary = dictionary
         self.marker_ids = ids
+        self.content_crop = bool(content_crop)
         params = cv2.aruco.DetectorParameters()
         params.perspectiveRemovePixelPerCell = PIXELS_PER_CELL
+        params.adaptiveThreshWinSizeMin = THRESH_WIN_MIN
+        params.adaptiveThreshWinSizeMax = THRESH_WIN_MAX
+        params.adaptiveThreshWinSizeStep = THRESH_WIN_STEP
         if refine:
             params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
             # The default window (0.3 of a bit cell, at most 5 px) is about 1 px on a 20 px
@@ -113,20 +180,38 @@ class ArucoDetector:
             # 3 px) gives <= 0.32 px on the rendered board at 2.5 m and 4 m (640x480).
             params.cornerRefinementWinSize = REFINE_WIN_PX
             params.relativeCornerRefinmentWinSize = REFINE_WIN_CELLS
+            params.cornerRefinementMinAccuracy = REFINE_EPS_PX
+            params.cornerRefinementMaxIterations = REFINE_MAX_ITER
+        self._full_params = params
+        self._fast_params = cv2.aruco.DetectorParameters()
+        for name in dir(params):
+            if not name.startswith("_") and not callable(getattr(params, name)):
+                setattr(self._fast_params, name, getattr(params, name))
+        self._fast_params.adaptiveThreshWinSizeMin = ROI_FAST_WINDOW
+        self._fast_params.adaptiveThreshWinSizeMax = ROI_FAST_WINDOW
+        self._fast_params.adaptiveThreshWinSizeStep = 1
+        # Half the largest threshold window: the reach of the adaptive threshold (see class doc).
+        self._thresh_reach = (THRESH_WIN_MAX | 1) // 2
         self._detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dict_id), params)
+        self._active: tuple = (None, None)  # (params object, scale) last set on the detector
         self._index = {mid: k for k, mid in enumerate(ids)}
         self.duplicates = 0
         self.roi_hits = 0        # frames answered from the region of interest alone
-        self.roi_fallbacks = 0   # frames where the region missed a marker: full frame searched
+        self.roi_fallbacks = 0   # frames where the region missed a marker: full search
+        self.roi_fast = 0        # region searches with the single window ROI_FAST_WINDOW
+        self.uniform_frames = 0  # frames answered as empty because the image is one value
 
     def detect_tracked(self, image: np.ndarray, previous: MarkerDetection | None) -> MarkerDetection:
-        """Detect in a region around ``previous``'s markers, else in the whole image.
+        """Detect in a region around ``previous``'s markers, else by the full search.
 
         When ``previous`` holds every configured marker, only its bounding box grown by
-        ROI_MARGIN_REL of its larger side + ROI_MARGIN_PX is searched; if that region does not
-        yield every configured marker, the whole image is searched (so the result never misses a
-        marker the full-frame search would find because of the region). Corners are in
-        full-image pixels either way.
+        ROI_MARGIN_REL of its larger side + ROI_MARGIN_PX is searched, with the single threshold
+        window ROI_FAST_WINDOW when every previous marker was at least ROI_FAST_MIN_SIDE_PX wide;
+        if that region does not yield every configured marker, the full search (:meth:`detect`)
+        answers, so the result never misses a marker the full search would find. Corners are
+        in full-image pixels either way; with ``refine`` they match the full search's to
+        rounding (the refinement converges from either window's contour), without it they are
+        the contour polygon of whichever window found the marker.
         """
         gray = self._gray(image)
         if previous is not None and previous.count == len(self.marker_ids):
@@ -138,16 +223,19 @@ class ArucoDetector:
             c0, c1 = max(0, int(lo_c - m)), min(w, int(hi_c + m) + 2)
             r0, r1 = max(0, int(lo_r - m)), min(h, int(hi_r + m) + 2)
             if c1 - c0 >= 8 and r1 - r0 >= 8:
-                det = self._detect_gray(gray[r0:r1, c0:c1], (c0, r0))
+                sides = np.linalg.norm(c - np.roll(c, 1, axis=1), axis=2)
+                fast = float(sides.min()) >= ROI_FAST_MIN_SIDE_PX
+                self.roi_fast += fast
+                det = self._detect_window(gray, (c0, r0, c1, r1), fast)
                 if det.count == len(self.marker_ids):
                     self.roi_hits += 1
                     return det
                 self.roi_fallbacks += 1
-        return self._detect_gray(gray, (0, 0))
+        return self._detect_full(gray)
 
     def detect(self, image: np.ndarray) -> MarkerDetection:
         """Detect the configured markers in a mono8 (H, W) or bgr8 (H, W, 3) uint8 image."""
-        return self._detect_gray(self._gray(image), (0, 0))
+        return self._detect_full(self._gray(image))
 
     @staticmethod
     def _gray(image: np.ndarray) -> np.ndarray:
@@ -166,9 +254,30 @@ class ArucoDetector:
             raise ValueError(f"image of shape {image.shape} is too small to hold a marker")
         return gray
 
-    def _detect_gray(self, gray: np.ndarray, offset: tuple[int, int]) -> MarkerDetection:
-        """detectMarkers on a (sub-)image whose pixel (0, 0) is image pixel ``offset`` (col, row)."""
-        corners, ids, _ = self._detector.detectMarkers(np.ascontiguousarray(gray))
+    def _detect_full(self, gray: np.ndarray) -> MarkerDetection:
+        """The full search: the whole image, or its content window (exact, see the class doc)."""
+        h, w = gray.shape
+        window = (0, 0, w, h)
+        if self.content_crop:
+            window = content_window(gray, 2 * self._thresh_reach + CONTENT_PAD_PX)
+            if window is None:
+                self.uniform_frames += 1
+                return self._result({}, (0, 0))
+        return self._detect_window(gray, window, fast=False)
+
+    def _detect_window(self, gray: np.ndarray, window: tuple[int, int, int, int],
+                       fast: bool) -> MarkerDetection:
+        """detectMarkers on gray[r0:r1, c0:c1] (window = (c0, r0, c1, r1)), corners in image pixels.
+
+        The perimeter limits (fractions of the searched image's larger side) are rescaled so
+        that they stay the whole image's: a crop keeps the full search's candidates.
+        """
+        c0, r0, c1, r1 = window
+        h, w = gray.shape
+        self._use(self._fast_params if fast else self._full_params,
+                  max(h, w) / max(r1 - r0, c1 - c0))
+        sub = gray if (c0, r0, c1, r1) == (0, 0, w, h) else np.ascontiguousarray(gray[r0:r1, c0:c1])
+        corners, ids, _ = self._detector.detectMarkers(sub)
         found: dict[int, np.ndarray] = {}
         if ids is not None:
             for c, mid in zip(corners, ids.reshape(-1)):
@@ -181,9 +290,24 @@ class ArucoDetector:
                                 mid, self.duplicates)
                     continue
                 found[mid] = np.asarray(c, dtype=float).reshape(4, 2)
+        return self._result(found, (c0, r0))
+
+    def _use(self, params, scale: float) -> None:
+        """Set ``params`` on the detector with the perimeter rates multiplied by ``scale``."""
+        if self._active[0] is params and self._active[1] == scale:
+            return
+        base = self._full_params
+        min_rate, max_rate = base.minMarkerPerimeterRate, base.maxMarkerPerimeterRate
+        params.minMarkerPerimeterRate = min_rate * scale
+        params.maxMarkerPerimeterRate = max_rate * scale
+        self._detector.setDetectorParameters(params)
+        params.minMarkerPerimeterRate, params.maxMarkerPerimeterRate = min_rate, max_rate
+        self._active = (params, scale)
+
+    def _result(self, found: dict[int, np.ndarray], offset: tuple[int, int]) -> MarkerDetection:
         order = [mid for mid in self.marker_ids if mid in found]
         corners_px = (np.stack([found[m] for m in order]) if order else np.zeros((0, 4, 2)))
-        if offset != (0, 0):
+        if offset != (0, 0) and order:
             corners_px += offset
         return MarkerDetection(ids=tuple(order), corners_px=corners_px,
                                centres_px=diagonal_intersection(corners_px))

@@ -34,7 +34,7 @@ def test_detects_all_markers_in_configured_order(image) -> None:
     assert det.corners_px.shape == (4, 4, 2) and det.centres_px.shape == (4, 2)
     assert det.count == 4
     # Each centre is where the marker's true centre projects (perspective-exact diagonal
-    # intersection): measured max 0.06 px on this tilted view.
+    # intersection): measured max 0.05 px on this tilted view.
     true_c, _ = project_points(board_to_world(marker_centres_board(TP), TGT), POS, QUAT,
                                mount_rotation(CAM), intrinsics(CAM))
     order = [TP.marker_ids.index(i) for i in det.ids]
@@ -69,7 +69,7 @@ def test_refinement_improves_corners(image) -> None:
     coarse = ArucoDetector(TP.dictionary, TP.marker_ids, refine=False).detect(image)
     e_fine = np.abs(fine.corners_px - ref).max()
     e_coarse = np.abs(coarse.corners_px - ref).max()
-    # Measured: 0.29 px refined, 0.95 px from the contour polygon alone.
+    # Measured: 0.30 px refined (to convergence), 0.95 px from the contour polygon alone.
     assert e_fine < 0.5 and e_fine < e_coarse
 
 

@@ -38,7 +38,8 @@ def test_roi_gives_the_full_frame_corners() -> None:
         full = det.detect(img)
         tracked = det.detect_tracked(img, prev)
         assert full.count == 4 and tracked.ids == full.ids
-        # Same pixels, same refinement: the crop changes only float32 rounding (measured 1.5e-5 px).
+        # Same pixels, refinement to convergence: the region (single threshold window at these
+        # 30+ px markers) changes only rounding (measured 2.0e-4 px).
         np.testing.assert_allclose(tracked.corners_px, full.corners_px, atol=1e-3)
         prev = tracked
     # Frame 0 has no previous detection; the frames are 0.5 s apart, so a few may fall back.
@@ -75,3 +76,41 @@ def test_tracked_rejects_bad_images() -> None:
     det = ArucoDetector(TP.dictionary, TP.marker_ids)
     with pytest.raises(ValueError, match="dtype"):
         det.detect_tracked(np.zeros((480, 640), np.float32), None)
+
+
+def _track(heights: np.ndarray) -> list[np.ndarray]:
+    """The moving target seen from a tilted, yawing vehicle at the given heights, 20 ms apart."""
+    r = FastRenderer(CAM, TP)
+    out = []
+    for k, z in enumerate(heights):
+        t = 0.02 * k
+        tgt = target_state(5.0 + t, TP)
+        pos = (tgt.pos[0] + 0.2 * math.sin(3 * t), tgt.pos[1] - 0.15 * math.cos(2 * t), -float(z))
+        quat = quat_from_euler(math.radians(3 * math.sin(5 * t)), math.radians(-2.0 + 2 * math.cos(4 * t)),
+                               0.6 + 1.5 * t)
+        out.append(r.render(pos, quat, tgt))
+    return out
+
+
+def test_tracked_search_finds_what_the_full_search_finds_from_2_5_to_5_m() -> None:
+    """The guarantee of detect_tracked, over a climb from 2.5 m to 5 m (markers 32 px -> 16 px wide): the
+    single-window region above ROI_FAST_MIN_SIDE_PX, three windows below it, the full search on a
+    miss. Every frame: the same ids and corners as the full search."""
+    det = ArucoDetector(TP.dictionary, TP.marker_ids)
+    full = ArucoDetector(TP.dictionary, TP.marker_ids)
+    prev = None
+    frames = _track(np.linspace(2.5, 5.0, 60))
+    for k, img in enumerate(frames):
+        ref = full.detect(img)
+        tracked = det.detect_tracked(img, prev)
+        assert tracked.ids == ref.ids, f"frame {k}"
+        # Refinement to convergence: the single window's contours give the three windows'
+        # corners (measured max 1.8e-4 px over the track).
+        np.testing.assert_allclose(tracked.corners_px, ref.corners_px, atol=1e-3)
+        prev = tracked
+    # The single window searches the region while the shortest previous marker side is >= 18 px
+    # (up to ~4.3 m here; measured 42 of 59 region searches), three windows the rest; measured
+    # 59 hits, no fallback.
+    assert det.roi_hits + det.roi_fallbacks == len(frames) - 1
+    assert 35 <= det.roi_fast <= 50
+    assert det.roi_hits >= 55
