@@ -268,6 +268,7 @@ class OffboardClient:
         self.skipped = 0   # datagrams logged without decoding (skip_msg_ids, truth component)
         self.through_ms: int | None = None   # newest autopilot ATTITUDE stamp read under poll(until_ms)
         self._packers: dict[type, Any] = {}  # flightcore.mavlink_pack.MessagePacker by message class
+        self._decoders: dict[int, Any] = {}  # flightcore.mavlink_pack.MessageDecoder by message id
 
     # -- lifecycle --------------------------------------------------------------------------
 
@@ -293,6 +294,13 @@ class OffboardClient:
                                "before importing pymavlink")
         if self.cfg.signing_key is not None:
             self._conn.setup_signing(self.cfg.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
+        else:
+            from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+            from flightcore.mavlink_pack import MessageDecoder
+
+            self._decoders = {int(c.id): MessageDecoder(c) for c in (dialect.MAVLink_attitude_message,
+                                                                       dialect.MAVLink_local_position_ned_message)}
         self._reopen_at = math.inf
         log.info("MAVLink connection %s open (sysid %d compid %d%s)", self.cfg.url, self.cfg.source_system,
                  self.cfg.source_component, ", signing" if self.cfg.signing_key else "")
@@ -521,13 +529,20 @@ class OffboardClient:
             while i < n:  # a datagram may carry several messages (the plant batches a tick's telemetry)
                 size = _MAVLINK2_OVERHEAD + data[i + 1] if n - i >= _MAVLINK2_OVERHEAD else 0
                 whole = 0 < size <= n - i and data[i] == _MAVLINK2_STX and data[i + 2] == 0
-                if (whole and (data[i + 6] == wire.TRUTH_COMPID
-                             or (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in skip)):
-                    self.received += 1
-                    self.skipped += 1
-                    self._log_raw(data[i:i + size])
-                    i += size
-                    continue
+                if whole:
+                    msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+                    if data[i + 6] == wire.TRUTH_COMPID or msgid in skip:
+                        self.received += 1
+                        self.skipped += 1
+                        self._log_raw(data[i:i + size])
+                        i += size
+                        continue
+                    dec = self._decoders.get(msgid)
+                    m = dec.decode(data[i:i + size]) if dec is not None else None
+                    if m is not None:   # the per-frame telemetry: decoded without the parser
+                        self._accept(m, out)
+                        i += size
+                        continue
                 # anything else (needed, signed, MAVLink 1, garbage): the pymavlink parser, up to
                 # the next whole unsigned MAVLink 2 frame boundary when there is one
                 end = i + size if whole else n

@@ -107,3 +107,43 @@ class MessagePacker:
     def message(self, *fields: Any):
         """The pymavlink message object with these fields (for signed links and tests)."""
         return self.msg_class(*fields)
+
+
+class MessageDecoder:
+    """Decodes whole unsigned MAVLink 2 frames of one message type without arrays (ATTITUDE,
+    LOCAL_POSITION_NED, ...) into the pymavlink message object ``parse_buffer`` would return
+    (same fields, header, buffer and CRC), at a fraction of its cost; None when the CRC or the
+    length is wrong, so the caller can hand the bytes to pymavlink's parser to count and drop.
+    """
+
+    def __init__(self, msg_class: type) -> None:
+        if sum(msg_class.lengths) != len(msg_class.lengths):
+            raise ValueError(f"{msg_class.msgname} has array fields; MessageDecoder handles plain fields only")
+        self.msg_class = msg_class
+        self.msg_id = int(msg_class.id)
+        self._crc_extra = bytes([msg_class.crc_extra])
+        self._struct = msg_class.unpacker
+        self._order = tuple(msg_class.orders)
+        self._pad = b"\x00" * self._struct.size
+
+    def decode(self, frame: bytes):
+        """The message in ``frame`` (a whole unsigned MAVLink 2 frame of this id), or None."""
+        n = len(frame)
+        if n < 12 or frame[0] != MAVLINK2_MAGIC or frame[2] != 0 or frame[1] != n - 12:
+            return None
+        if (frame[7] | frame[8] << 8 | frame[9] << 16) != self.msg_id:
+            return None
+        crc = frame[n - 2] | frame[n - 1] << 8
+        if x25_crc(bytes(frame[1:n - 2]) + self._crc_extra) != crc:
+            return None
+        size = self._struct.size
+        payload = bytes(frame[10:n - 2])
+        t = self._struct.unpack((payload + self._pad)[:size] if len(payload) != size else payload)
+        m = self.msg_class(*(t[i] for i in self._order))
+        buf = bytearray(frame)
+        m._signed = False
+        m._msgbuf = buf
+        m._payload = buf[6:n - 2]
+        m._crc = crc
+        m._header = _dialect.MAVLink_header(self.msg_id, 0, frame[3], frame[1], frame[4], frame[5], frame[6])
+        return m

@@ -95,3 +95,45 @@ def test_wrong_array_length_is_named():
 def test_crc_matches_the_mavlink_check_value():
     # CRC-16/MCRF4XX check value of b"123456789" (reveng catalogue): 0x6F91.
     assert x25_crc(b"123456789") == 0x6F91
+
+
+@pytest.mark.parametrize("cls", [M.MAVLink_attitude_message, M.MAVLink_local_position_ned_message,
+                                 M.MAVLink_heartbeat_message, M.MAVLink_command_ack_message])
+def test_decoder_returns_what_pymavlink_parses(cls):
+    from flightcore.mavlink_pack import MessageDecoder
+
+    rng = random.Random(3)
+    dec = MessageDecoder(cls)
+    for k in range(50):
+        if cls is M.MAVLink_heartbeat_message:
+            fields = (rng.randrange(30), rng.randrange(20), rng.randrange(256), rng.randrange(2**32), 4, 3)
+        elif cls is M.MAVLink_command_ack_message:
+            fields = (rng.randrange(65536), rng.randrange(10))   # extensions left at their defaults
+        else:
+            fields = (rng.randrange(2**32), *(rng.uniform(-10, 10) if k % 5 else 0.0 for _ in range(6)))
+        buf = _reference(cls(*fields), k % 256, 1, 1 + k % 3)
+        ref = M.MAVLink(None).parse_buffer(buf)[0]
+        got = dec.decode(buf)
+        assert got is not None and got.get_type() == ref.get_type()
+        assert got.to_dict() == ref.to_dict()
+        assert bytes(got.get_msgbuf()) == bytes(ref.get_msgbuf()) == buf
+        assert (got.get_seq(), got.get_srcSystem(), got.get_srcComponent(), got.get_crc()) == \
+               (ref.get_seq(), ref.get_srcSystem(), ref.get_srcComponent(), ref.get_crc())
+        assert bytes(got.get_payload()) == bytes(ref.get_payload())
+
+
+def test_decoder_rejects_bad_crc_length_and_id():
+    from flightcore.mavlink_pack import MessageDecoder
+
+    dec = MessageDecoder(M.MAVLink_attitude_message)
+    buf = bytearray(_reference(M.MAVLink_attitude_message(20, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), 1, 1, 1))
+    assert dec.decode(bytes(buf)) is not None
+    for i in range(1, len(buf)):   # any single flipped byte after the magic is caught
+        bad = bytearray(buf)
+        bad[i] ^= 0x40
+        assert dec.decode(bytes(bad)) is None, i
+    assert dec.decode(bytes(buf[:-1])) is None
+    other = _reference(M.MAVLink_local_position_ned_message(20, 1, 2, 3, 4, 5, 6), 1, 1, 1)
+    assert dec.decode(other) is None
+    with pytest.raises(ValueError, match="array"):
+        MessageDecoder(M.MAVLink_attitude_quaternion_message)
