@@ -2,14 +2,19 @@
 
 Run from the repository root:
 
-    .venv/bin/python benchmarks/bench_components.py [--repeat N] [--out docs/performance.md] [--no-write]
+    .venv/bin/python benchmarks/bench_components.py [--repeat N] [--cv-threads N] [--out docs/performance.md]
+        [--no-write]
 
 Times (wall clock, time.perf_counter) each of
 
 * FastRenderer.render and PyBulletRenderer.render (TinyRenderer, board only, uniform background)
   at 320x240 (0.20 m markers, as DESIGN §6 requires there) and 640x480 (0.15 m markers), for the
   vehicle tracking the moving target at z_d = 2.5 m with a few degrees of tilt;
-* ArucoDetector.detect on those frames (sub-pixel refinement on, OpenCV's default thread count);
+* ArucoDetector on those frames (sub-pixel refinement on, --cv-threads OpenCV threads, default 1
+  as in the companion): the full search with the four markers in view; detect_tracked with the
+  frame's own markers as the previous detection (the region search of a tracked board, also at
+  4 m); the full search with the board centre on the image edge (0-2 markers whole) and with
+  no marker in view (uniform background), the frames after the target was lost;
 * one sim.physics.RigidBodySim.step (SUBSTEPS Bullet steps with the wrench re-applied), if that
   module is present;
 
@@ -39,7 +44,7 @@ import numpy as np  # noqa: E402
 
 from companion.detection import ArucoDetector  # noqa: E402
 from flightcore.config import Scenario  # noqa: E402
-from flightcore.frames import quat_from_euler  # noqa: E402
+from flightcore.frames import quat_from_euler, quat_to_matrix  # noqa: E402
 from sim.camera import FastRenderer, PyBulletRenderer  # noqa: E402
 from sim.target import target_state  # noqa: E402
 
@@ -114,12 +119,55 @@ def bench_camera(repeat: int) -> list[tuple[str, str, float, float, str]]:
             tiny.close()
         finally:
             pb.disconnect(cid)
-        det = ArucoDetector(scn.target.dictionary, scn.target.marker_ids)
-        frames = [(fast.render(*pose),) for pose in poses]
+        rows += bench_detection(scn, fast, poses)
+    return rows
+
+
+def _shifted(poses, forward: float, up: float = 0.0):
+    """The poses moved ``forward`` metres along the vehicle's horizontal nose direction and
+    ``up`` metres up."""
+    out = []
+    for pos, quat, tgt in poses:
+        nose = quat_to_matrix(quat)[:, 0]
+        n = nose[:2] / np.linalg.norm(nose[:2])
+        out.append(((pos[0] + forward * n[0], pos[1] + forward * n[1], pos[2] - up), quat, tgt))
+    return out
+
+
+def bench_detection(scn: Scenario, fast: FastRenderer, poses) -> list[tuple[str, str, float, float, str]]:
+    """Detection rows for one camera: the tracked region, the full search with four, with a
+    board cut by the image edge, and with no marker in view."""
+    res = f"{scn.camera.resolution[0]}x{scn.camera.resolution[1]}"
+    det = ArucoDetector(scn.target.dictionary, scn.target.marker_ids)
+    threads = f"{cv2.getNumThreads()} cv2 thread{'s' if cv2.getNumThreads() != 1 else ''}"
+    # Half the ground footprint along the nose (the image's long side): there the board centre
+    # sits on the image edge, mostly two markers whole (measured 0-2 at 640x480, 49-51 of 60
+    # frames with two).
+    half_view = 0.5 * scn.outer.z_d * scn.camera.sensor_size[0] / scn.camera.focal_length
+    cases = [("four markers", poses, 4),
+             ("board cut by the image edge", _shifted(poses, half_view), None),
+             ("no marker in view", _shifted(poses, 4.0 * half_view), 0)]
+    rows = []
+    for name, case_poses, want in cases:
+        frames = [(fast.render(*pose),) for pose in case_poses]
         found = [det.detect(f[0]).count for f in frames]
-        rows.append(("ArUco detection (subpix)", res, *_stats(_time_calls(det.detect, frames)),
-                     f"{cv2.getNumThreads()} cv2 threads; 4 markers in {sum(c == 4 for c in found)}"
-                     f"/{len(found)} frames"))
+        counts = (f"4 markers in {sum(c == 4 for c in found)}/{len(found)} frames" if want == 4 else
+                  f"{statistics.mean(found):.1f} markers per frame (min {min(found)}, max {max(found)})")
+        rows.append((f"ArUco detection, full search, {name}", res,
+                     *_stats(_time_calls(det.detect, frames)), f"{threads}; {counts}"))
+    for label, dz in (("", 0.0), (", z ~ 4 m", 4.0 - scn.outer.z_d)):
+        if dz and scn.camera.resolution[0] < 640:
+            continue
+        frames = [fast.render(*pose) for pose in _shifted(poses, 0.0, dz)]
+        args = [(f, det.detect(f)) for f in frames]
+        det.roi_hits = det.roi_fallbacks = det.roi_fast = 0
+        for a in args:
+            det.detect_tracked(*a)
+        counts = (f"{det.roi_hits} region hits, {det.roi_fallbacks} fallbacks, {det.roi_fast} "
+                  f"single-window, of {len(args)}")
+        rows.append((f"ArUco detection, tracked region{label}", res,
+                     *_stats(_time_calls(det.detect_tracked, args)),
+                     f"{threads}; previous = the frame's own markers; {counts}"))
     return rows
 
 
@@ -207,7 +255,12 @@ def render_section(rows, repeat: int, load: float, rates=()) -> str:
               "picked so that a texel is about a pixel, so its cost follows the image size; "
               "TinyRenderer's cost follows the pixels the board covers (DESIGN §6). Per camera frame "
               "the plant renders once and the companion detects once, so render + detect is the "
-              "vision share of the lockstep latency.",
+              "vision share of the lockstep latency. Detection: a tracked board costs the region "
+              "row (one threshold window while the markers are >= 18 px wide); the full-search "
+              "rows are the first frame and the frames after the target was lost. The full "
+              "search looks only at the part of the frame that differs from the uniform "
+              "background (exact), so its cost follows the board pixels in view, and a frame "
+              "with nothing in view costs only that check.",
               ""]
     return "\n".join(lines)
 
@@ -227,9 +280,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=200, help="timed calls per row (default 200)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.md")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--cv-threads", type=int, default=1, metavar="N",
+                    help="OpenCV threads (default 1, as the companion and plant run; 0 = OpenCV's default)")
     args = ap.parse_args(argv)
     if args.repeat < 10:
         ap.error(f"--repeat {args.repeat}: need at least 10")
+    if args.cv_threads < 0:
+        ap.error(f"--cv-threads {args.cv_threads}: must be >= 0")
+    if args.cv_threads:
+        cv2.setNumThreads(args.cv_threads)
     load = os.getloadavg()[0]
     rows = bench_camera(args.repeat) + bench_physics(args.repeat)
     section = render_section(rows, args.repeat, load, bench_detection_rate())
