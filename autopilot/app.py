@@ -2,9 +2,9 @@
 
 The plant process runs sim/ (physics, wind, target, camera) and autopilot/ (MAVLink endpoint,
 modes, inner loop) in one loop on simulation time, and records every MAVLink message of both
-links in ``<out>/flight.tlog``. Per camera tick t_k (rates.outer_hz) it sends the telemetry
-due at t_k (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, truth, ...), publishes the
-target truth and then frame k on zenoh, waits in lockstep for the setpoint of frame k-1
+links in ``<out>/flight.tlog``. Per camera tick t_k (rates.outer_hz) it publishes the target
+truth and then frame k on zenoh, sends the telemetry due at t_k (ATTITUDE,
+ATTITUDE_QUATERNION, LOCAL_POSITION_NED, truth, ...), waits in lockstep for the setpoint of frame k-1
 (autopilot/lockstep.py), activates it, and steps the physics to t_{k+1}: inner loop at
 rates.inner_hz, physics substeps at rates.physics_hz with thrust and torques held.
 
@@ -180,7 +180,6 @@ class PlantLoop:
         if self.publisher is None:
             return
         st = self.stages
-        st.lap("telemetry")
         stamp_us = int(round(t * 1e6))
         tg = self.plant.target()
         self.publisher.publish_target(stamp_us, (*tg.pos, *tg.vel, *tg.acc, tg.yaw, tg.yaw_rate))
@@ -240,10 +239,13 @@ class PlantLoop:
                 if inner_tick:
                     self.report(core.update_modes(state, t, bool(plant.on_ground)))
                     st.lap("modes")
-                ep.send_due(core.snapshot())
-                st.lap("telemetry")
                 if frame_tick:
+                    # The frame first: its zenoh transit is the slow part of the lockstep chain;
+                    # the telemetry of t_k follows at once on UDP and still reaches the companion
+                    # before the frame does (it waits for both, bounded, so nothing races).
                     self.publish_frame(t, i // n_frame)
+                    ep.send_due(core.snapshot())
+                    st.lap("telemetry")
                     if i >= n_total:
                         return self._result(EXIT_OK, "duration reached", t)
                     if not self._wait_for_setpoint(t, i // n_frame, awaited, stop):
@@ -254,8 +256,11 @@ class PlantLoop:
                     anchor = self._pace(anchor, t, stop)
                     st.lap("pace")
                     st.frame()
-                elif self.cfg.realtime:
-                    core.activate(None)
+                else:
+                    ep.send_due(core.snapshot())
+                    st.lap("telemetry")
+                    if self.cfg.realtime:
+                        core.activate(None)
                 if inner_tick:
                     thrust, torque = core.control(state, inner_dt)
                     st.lap("inner_loop")

@@ -66,7 +66,7 @@ STREAM_RATE_KEYS: dict[int, str | float] = {
     M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY: "truth_hz",
     M.MAVLINK_MSG_ID_WIND_COV: "truth_hz",
 }
-# Sent in this order at each tick, so a consumer sees the attitude before the frame it belongs to.
+# Sent in this order at each tick (one datagram per link): the attitude first.
 STREAM_ORDER = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                 M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_TARGET,
                 M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY, M.MAVLINK_MSG_ID_WIND_COV,

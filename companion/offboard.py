@@ -460,9 +460,8 @@ class OffboardClient:
         until_ms (lockstep, UDP): once the autopilot's ATTITUDE stamped >= until_ms has been read,
         read further datagrams only while they hold nothing but telemetry stamped <= until_ms
         (LOCAL_POSITION_NED of the same tick, ...); the rest stays in the socket for a later
-        poll. The plant sends a tick's telemetry before that tick's frame and its answers
-        (COMMAND_ACK, HEARTBEAT of a new mode) after it, so what frame k sees of the vehicle is
-        the same in every run.
+        poll. The plant sends a tick's telemetry before its answers to the companion (COMMAND_ACK,
+        HEARTBEAT of a new mode), so what frame k sees of the vehicle is the same in every run.
         """
         self._maintain()
         out, self._backlog = self._backlog, []
