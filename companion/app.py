@@ -610,8 +610,10 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
                     time.sleep(0.005)
             stats = summary.proc_stats()
             if opts.stage_stats is not None and comp.stages.enabled:
-                comp.stages.write(opts.stage_stats, roi_hits=comp.detector.roi_hits,
-                                  roi_fallbacks=comp.detector.roi_fallbacks, mavlink_skipped=client.skipped,
+                det = comp.detector
+                comp.stages.write(opts.stage_stats, roi_hits=det.roi_hits, roi_fallbacks=det.roi_fallbacks,
+                                  roi_fast=det.roi_fast, uniform_frames=det.uniform_frames,
+                                  mavlink_skipped=client.skipped,
                                   **{f"frame_to_setpoint_ms_{k}": v for k, v in stats.items()})
             if stats:
                 log.info("processing time per frame: median %.2f ms, p99 %.2f ms, max %.2f ms over %d frames",

@@ -78,8 +78,8 @@ def _detected(renderer, detector, pos, quat, target=TGT) -> np.ndarray:
 
 
 # Max corner error [px] against the analytic projection, measured (fast / pybullet):
-#   level_2.5m 0.18 / 0.49, level_4m_offset 0.18 / 0.53, tilted_yawed_2.5m 0.33 / 0.82,
-#   tilted_yawed_4m 0.28 / 1.06 (TinyRenderer samples the texture and the board edges at pixel
+#   level_2.5m 0.18 / 0.49, level_4m_offset 0.18 / 0.53, tilted_yawed_2.5m 0.34 / 0.82,
+#   tilted_yawed_4m 0.30 / 1.06 (fast: with the detector's converged refinement; TinyRenderer samples the texture and the board edges at pixel
 #   centres without anti-aliasing, so its corners carry up to ~0.5 px of quantisation each way).
 #   Limits from issue 2: 1 px (fast), 2 px (pybullet).
 LIMIT_PX = {"fast": 1.0, "pybullet": 2.0}
