@@ -208,12 +208,22 @@ def pack_frame(header: FrameHeader, image: np.ndarray) -> bytes:
 
 
 def pack_frame_into(buf, header: FrameHeader, image: np.ndarray) -> int:
-    """Write the :func:`pack_frame` payload into the writable buffer ``buf`` (bytearray,
-    memoryview, mmap, ...; at least :func:`frame_size` bytes, extra bytes untouched).
-    Returns the number of bytes written. Same layout as pack_frame, no intermediate copy."""
+    """Write the :func:`pack_frame` payload (same layout) into ``buf``; returns the bytes written.
+
+    buf : a writable buffer (bytearray, memoryview, mmap; at least :func:`frame_size` bytes, the
+        rest untouched), written in place with one copy of the pixels; or an object that only
+        takes slice assignment of bytes, such as eclipse-zenoh 1.10's ``zenoh.shm.ZShmMut``
+        (no buffer protocol): then header and pixels are assigned as two slices, and a buffer of
+        the wrong size raises its own ValueError.
+    """
     pixels = _frame_pixels(header, image)
     n = frame_size(header)
-    view = memoryview(buf)
+    try:
+        view = memoryview(buf)
+    except TypeError:  # slice assignment only (ZShmMut)
+        buf[:FRAME_HEADER_SIZE] = pack_frame_header(header)
+        buf[FRAME_HEADER_SIZE:n] = pixels.tobytes()
+        return n
     if view.readonly or view.nbytes < n:
         raise ValueError(f"frame buffer of {view.nbytes} bytes{' (read-only)' if view.readonly else ''} "
                          f"cannot hold a {n}-byte frame")
