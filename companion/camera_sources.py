@@ -144,7 +144,13 @@ def open_zenoh(connect: str | None = None, listen: str | None = None) -> Any:
 
 
 class ZenohSource:
-    """Frames from a zenoh key (payload = wire.pack_frame). Malformed payloads are counted and logged."""
+    """Frames from a zenoh key (payload = wire.pack_frame). Malformed payloads are counted and logged.
+
+    A payload in shared memory (the plant's FramePublisher on the same host) is copied out once
+    (``bytes(ZShm)``; eclipse-zenoh 1.10 has no buffer protocol, so no zero-copy view) inside the
+    sample callback, which releases the publisher's buffer when it returns; a network payload is
+    copied once by ``to_bytes()``. ``shm_frames`` counts the payloads that came in shared memory.
+    """
 
     clock = "auto"
 
@@ -158,10 +164,18 @@ class ZenohSource:
         self._latest_only = latest_only
         self.rejected = 0
         self.dropped = 0
+        self.shm_frames = 0
         self._sub = self._session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:
-        item = (sample.payload.to_bytes(), time.monotonic())
+        payload = sample.payload
+        shm = payload.as_shm()
+        if shm is not None:
+            self.shm_frames += 1
+            data = bytes(shm)        # one copy (about half the time of ZBytes.to_bytes on SHM)
+        else:
+            data = payload.to_bytes()
+        item = (data, time.monotonic())
         try:
             self._queue.put_nowait(item)
         except queue.Full:
