@@ -11,9 +11,11 @@ Frames go out in zenoh shared memory (``zenoh.shm``): each frame is written with
 :func:`flightcore.wire.pack_frame_into` into a fresh buffer from a provider sized for
 ``shm_frames`` frames and put as a ``ZShm``. eclipse-zenoh 1.10's ``ZShmMut`` has no buffer
 protocol and takes bytes only, so the pixels are copied twice (``tobytes``, then into SHM; a
-reused staging bytearray measured ~15 us slower per 640x480 frame with cold caches) — against
-the bytes path's ``pack_frame`` copy, ZBytes conversion and zenoh's own copy into its SHM pool. The wire layout is the same as
-the bytes path. A subscriber on the same host with SHM enabled maps the buffer; one with SHM
+reused staging bytearray measured ~15 us slower per 640x480 frame with cold caches), against
+the bytes path's ``pack_frame`` copy, ZBytes conversion and zenoh's own copy into its SHM pool
+(``transport/shared_memory/transport_optimization``, on by default in 1.10). The wire layout is
+the same on both paths. A buffer stays allocated while it is in flight or held by a subscriber;
+a provider must outlive the frames put from it, so it lives until :meth:`close`. A subscriber on the same host with SHM enabled maps the buffer; one with SHM
 disabled or on another host (another container without a shared /dev/shm) gets the bytes over
 the network: zenoh copies them out itself. When the provider cannot be created (no usable
 /dev/shm) or a buffer cannot be allocated (all buffers still held by subscribers), the frame goes
