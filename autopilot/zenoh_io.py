@@ -15,9 +15,10 @@ reused staging bytearray measured ~15 us slower per 640x480 frame with cold cach
 the bytes path's ``pack_frame`` copy, ZBytes conversion and zenoh's own copy into its SHM pool
 (``transport/shared_memory/transport_optimization``, on by default in 1.10). The wire layout is
 the same on both paths. A buffer stays allocated while it is in flight or held by a subscriber;
-a provider must outlive the frames put from it, so it lives until :meth:`close`. A subscriber on the same host with SHM enabled maps the buffer; one with SHM
-disabled or on another host (another container without a shared /dev/shm) gets the bytes over
-the network: zenoh copies them out itself. When the provider cannot be created (no usable
+a provider must outlive the frames put from it, so it lives until :meth:`close`. A subscriber
+on the same host with SHM enabled maps the buffer; one with SHM disabled or on another host
+(another container without a shared /dev/shm) gets the bytes over the network: zenoh copies
+them out itself. When the provider cannot be created (no usable
 /dev/shm) or a buffer cannot be allocated (all buffers still held by subscribers), the frame goes
 out on the bytes path (``wire.pack_frame``); the first fallback is logged, all are counted in
 :attr:`FramePublisher.shm_fallbacks`. benchmarks/bench_zenoh.py measures both paths.
