@@ -2,9 +2,10 @@
 
 The plant process runs sim/ (physics, wind, target, camera) and autopilot/ (MAVLink endpoint,
 modes, inner loop) in one loop on simulation time, and records every MAVLink message of both
-links in ``<out>/flight.tlog``. Per camera tick t_k (rates.outer_hz) it publishes the target
-truth and then frame k on zenoh, sends the telemetry due at t_k (ATTITUDE,
-ATTITUDE_QUATERNION, LOCAL_POSITION_NED, truth, ...), waits in lockstep for the setpoint of frame k-1
+links in ``<out>/flight.tlog``. Per camera tick t_k (rates.outer_hz) it sends the vehicle
+telemetry due at t_k (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ...), publishes frame k
+and then the target truth on zenoh, sends the simulation truth of t_k, waits in lockstep for the
+setpoint of frame k-1
 (autopilot/lockstep.py), activates it, and steps the physics to t_{k+1}: inner loop at
 rates.inner_hz, physics substeps at rates.physics_hz with thrust and torques held.
 
@@ -28,7 +29,8 @@ from typing import Callable
 
 from autopilot import lockstep as ls
 from autopilot.core import AutopilotCore
-from autopilot.mavlink_endpoint import MavlinkEndpoint, UdpLink, load_signing_key
+from autopilot.mavlink_endpoint import (TRUTH_STREAMS, VEHICLE_STREAMS, MavlinkEndpoint, UdpLink,
+                                        load_signing_key)
 from flightcore.process import add_cv_threads_argument, set_cv_threads
 from flightcore.stage_timer import OFF, StageTimer
 from autopilot.tlog import TlogWriter
@@ -181,9 +183,6 @@ class PlantLoop:
             return
         st = self.stages
         stamp_us = int(round(t * 1e6))
-        tg = self.plant.target()
-        self.publisher.publish_target(stamp_us, (*tg.pos, *tg.vel, *tg.acc, tg.yaw, tg.yaw_rate))
-        st.lap("zenoh_publish")
         img = self.plant.render()
         st.lap("render")
         k = self.plant.intrinsics()
@@ -191,6 +190,10 @@ class PlantLoop:
         hdr = wire.FrameHeader(seq, stamp_us, int(k.width), int(k.height), enc, float(k.fx), float(k.fy),
                                float(k.cx), float(k.cy))
         self.publisher.publish_frame(hdr, img)
+        # Target truth after the frame: the companion reads it only once it has detected the
+        # markers (and waits for the sample of its frame's stamp, so the order is free).
+        tg = self.plant.target()
+        self.publisher.publish_target(stamp_us, (*tg.pos, *tg.vel, *tg.acc, tg.yaw, tg.yaw_rate))
         st.lap("zenoh_publish")
         self.publish_wall[ls.stamp_ms(t)] = self.clock()
         while len(self.publish_wall) > 200:
@@ -240,11 +243,15 @@ class PlantLoop:
                     self.report(core.update_modes(state, t, bool(plant.on_ground)))
                     st.lap("modes")
                 if frame_tick:
-                    # The frame first: its zenoh transit is the slow part of the lockstep chain;
-                    # the telemetry of t_k follows at once on UDP and still reaches the companion
-                    # before the frame does (it waits for both, bounded, so nothing races).
+                    # What the companion needs first goes first: the vehicle telemetry of t_k
+                    # (ATTITUDE, LOCAL_POSITION_NED, ...), then frame k, then what it reads late
+                    # or never (target truth after its detection, simulation truth), so the
+                    # frame's zenoh transit starts as early as it can.
+                    snap = core.snapshot()
+                    ep.send_due(snap, VEHICLE_STREAMS)
+                    st.lap("telemetry")
                     self.publish_frame(t, i // n_frame)
-                    ep.send_due(core.snapshot())
+                    ep.send_due(snap, TRUTH_STREAMS)
                     st.lap("telemetry")
                     if i >= n_total:
                         return self._result(EXIT_OK, "duration reached", t)

@@ -73,6 +73,9 @@ STREAM_ORDER = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                 M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS,
                 M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_SYSTEM_TIME,
                 M.MAVLINK_MSG_ID_HOME_POSITION)
+#: The simulation-truth streams (component TRUTH_COMPID) and the vehicle's own, as STREAM_ORDER orders them.
+TRUTH_STREAMS = (M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY, M.MAVLINK_MSG_ID_WIND_COV)
+VEHICLE_STREAMS = tuple(m for m in STREAM_ORDER if m not in TRUTH_STREAMS)
 WALL_KEEPALIVE_S = 1.0
 MAX_DATAGRAM = 1400         # telemetry of one tick goes out in datagrams of at most this many bytes
 MAX_DEFERRED = 1024         # messages held for a later release at most (then all are handled)
@@ -513,12 +516,14 @@ class MavlinkEndpoint:
         hz = key if isinstance(key, float) else float(getattr(self._rates(), key))
         return math.inf if hz <= 0 else 1.0 / hz
 
-    def send_due(self, snap: VehicleSnapshot) -> int:
-        """Send every stream due at simulation time ``snap.state.t``; returns the number sent."""
+    def send_due(self, snap: VehicleSnapshot, streams: tuple[int, ...] = STREAM_ORDER) -> int:
+        """Send every stream of ``streams`` (message ids, in that order) due at simulation time
+        ``snap.state.t``, in one datagram per link; returns the number sent. The plant loop
+        sends the vehicle streams and the truth streams in two calls around the camera frame."""
         self._batch = [[] for _ in self.codecs]
         self._batch_log = []
         try:
-            return self._send_due(snap)
+            return self._send_due(snap, streams)
         finally:
             batch, self._batch = self._batch, None
             if self.tlog is not None:
@@ -538,12 +543,12 @@ class MavlinkEndpoint:
             if out:
                 c.link.send(b"".join(out))
 
-    def _send_due(self, snap: VehicleSnapshot) -> int:
+    def _send_due(self, snap: VehicleSnapshot, streams: tuple[int, ...]) -> int:
         t = snap.state.t
         self._t = t
         sent = 0
         eps = 1e-9
-        for msg_id in STREAM_ORDER:
+        for msg_id in streams:
             due = self._streams.next_due.get(msg_id, -math.inf)
             if t + eps < due:
                 continue

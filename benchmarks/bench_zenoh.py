@@ -14,6 +14,7 @@ sends the next frame when the answer is in, at most one frame per ``--min-interv
 Reported per frame (medians over the rounds of each round's statistic):
 
 * put: publisher wall time to build the payload and return from ``put`` [us] (median, p90);
+* callback: ``put`` start -> the subscriber's sample callback stamped it (``Frame.received_s``) [us] (median);
 * one-way: ``put`` start -> ``ZenohSource.read`` returned the frame in the subscriber [us]
   (CLOCK_MONOTONIC is shared by processes on one host) (median, p99);
 * rtt: ``put`` start -> the UDP answer received by the publisher [us] (median, p99);
@@ -187,7 +188,7 @@ def run_pub(args: argparse.Namespace) -> int:
             print(json.dumps({"error": "no subscriber matched within 10 s"}))
             return 1
         time.sleep(0.005)
-    put_us, oneway_us, rtt_us = [], [], []
+    put_us, oneway_us, rtt_us, cb_us = [], [], [], []
     lost = 0
     min_interval = args.min_interval_ms * 1e-3
     last = 0.0
@@ -219,6 +220,7 @@ def run_pub(args: argparse.Namespace) -> int:
             if seq >= args.warmup and answered:
                 put_us.append((t1 - t0) * 1e6)
                 oneway_us.append((ready - t0) * 1e6)
+                cb_us.append((received - t0) * 1e6)
                 rtt_us.append((t2 - t0) * 1e6)
         cpu1 = cpu_s()
     finally:
@@ -227,6 +229,7 @@ def run_pub(args: argparse.Namespace) -> int:
     print(json.dumps({"cpu_s": cpu1 - cpu0, "frames": n, "lost": lost,
                       "put_med": pct(put_us, 50), "put_p90": pct(put_us, 90),
                       "oneway_med": pct(oneway_us, 50), "oneway_p99": pct(oneway_us, 99),
+                      "callback_med": pct(cb_us, 50),
                       "rtt_med": pct(rtt_us, 50), "rtt_p99": pct(rtt_us, 99)}))
     return 0
 
@@ -266,7 +269,7 @@ def run_variant(variant: str, frames: int, warmup: int, min_interval_ms: float, 
     return p
 
 
-COLUMNS = (("put_med", "put med"), ("put_p90", "put p90"), ("oneway_med", "one-way med"),
+COLUMNS = (("put_med", "put med"), ("put_p90", "put p90"), ("callback_med", "callback med"), ("oneway_med", "one-way med"),
            ("oneway_p99", "one-way p99"), ("rtt_med", "rtt med"), ("rtt_p99", "rtt p99"),
            ("cpu_pub_us", "cpu pub"), ("cpu_sub_us", "cpu sub"))
 

@@ -305,9 +305,9 @@ class Companion:
     def _wait_for(self, ready: Any) -> bool:
         """Pump MAVLink until ready() (at most ATTITUDE_WAIT_S of wall time); True if ready.
 
-        The plant sends the telemetry of t_k (ATTITUDE, LOCAL_POSITION_NED) right after frame k
-        (UDP, usually ahead of the zenoh frame, but not always); in lockstep the frame must be
-        computed from exactly that telemetry, or two runs could differ.
+        The plant sends the telemetry of t_k (ATTITUDE, LOCAL_POSITION_NED) before frame k, but
+        the datagrams may trail the zenoh frame a little; in lockstep the frame must be computed
+        from exactly that telemetry, or two runs could differ.
         """
         deadline = time.monotonic() + ATTITUDE_WAIT_S
         while not ready():
