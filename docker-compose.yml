@@ -21,6 +21,10 @@ services:
     <<: *common
     depends_on:
       - companion
+    # The companion's IPC namespace (its /dev/shm): zenoh then hands the camera frames over in
+    # shared memory. Without it zenoh sends them through the socket (same bytes, ~0.2 ms more
+    # per frame). Both containers run as the same user, so the segments are readable.
+    ipc: "service:companion"
     environment:
       SCENARIO: ${SCENARIO:-paper}
       RUN_DIR: ${RUN_DIR:-/runs/compose}
@@ -35,6 +39,7 @@ services:
 
   companion:
     <<: *common
+    ipc: shareable
     environment:
       SCENARIO: ${SCENARIO:-paper}
       RUN_DIR: ${RUN_DIR:-/runs/compose}

@@ -15,7 +15,7 @@ Times (wall clock, time.perf_counter) each of
   frame's own markers as the previous detection (the region search of a tracked board, also at
   4 m); the full search with the board centre on the image edge (0-2 markers whole) and with
   no marker in view (uniform background), the frames after the target was lost;
-* one sim.physics.RigidBodySim.step (SUBSTEPS Bullet steps with the wrench re-applied), if that
+* one sim.physics.RigidBodySim.step (SUBSTEPS Bullet steps, thrust and torque re-applied in the body frame), if that
   module is present;
 
 measures the detection rate (all four markers found) against height for both image sizes and
@@ -192,7 +192,7 @@ def bench_physics(repeat: int) -> list[tuple[str, str, float, float, str]]:
         sim.close()
     med, p90 = _stats(per_step)
     return [("physics step (RigidBodySim.step)", f"dt = 1/{scn.rates.physics_hz} s", med, p90,
-             f"{SUBSTEPS} Bullet substeps with the wrench re-applied: "
+             f"{SUBSTEPS} Bullet substeps, thrust and torque re-applied in the body frame: "
              f"{1e3 * med / SUBSTEPS:.1f} µs per substep")]
 
 
@@ -261,7 +261,7 @@ def render_section(rows, repeat: int, load: float, rates=()) -> str:
               "search looks only at the part of the frame that differs from the uniform "
               "background (exact), so its cost follows the board pixels in view, and a frame "
               "with nothing in view costs only that check.",
-              ""]
+              "", ""]
     return "\n".join(lines)
 
 

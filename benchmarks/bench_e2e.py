@@ -22,6 +22,9 @@ them at exit. It prints and writes (``--json``; ``--write`` replaces the generat
   wait_attitude, detection, features_motion (features + relative motion), engage_law (engage
   machine + outer loop), mavlink_setpoint, mavlink_signals, setpoint_to_next_frame.
 
+* CPU time per frame of each process's main thread and of zenoh's threads (user + system from
+  /proc, Linux only) against what the cores give per frame at the measured pace.
+
 ``--profile py-spy`` attaches py-spy (``pip install py-spy`` into .venv, measurement only) to
 both processes and lists the functions most often on top of the stack inside each loop;
 ``--profile cprofile`` runs both under cProfile (slow; the stage numbers then include its
@@ -55,8 +58,52 @@ from flightcore.config import dump_scenario, load_scenario  # noqa: E402
 from skyservo.run import Ports, child_commands, free_port, stop  # noqa: E402
 
 SECTION = "## End to end"
+CPU_SAMPLE_S = 0.1   # [s] between reads of the children's per-thread CPU times (/proc)
 # py-spy stacks that belong to each process's loop (function name as py-spy prints it).
 LOOPS = {"plant": ("PlantLoop.run (",), "companion": ("Companion.process (", "Companion.next_frame (")}
+
+def thread_cpu_s(pid: int) -> dict[str, tuple[str, float]]:
+    """CPU time (user + system) [s] of each thread of a process from /proc, by thread id, with
+    its group: "main" (the Python main thread), "zenoh" (zenoh's runtime threads: rx-, tx-,
+    net-, app-, acc-...) or "other"; {} when the process is gone."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, tuple[str, float]] = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+            comm = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        group = "main" if tid == str(pid) else ("zenoh" if re.match(r"(rx|tx|net|app|acc)-\d", comm) else "other")
+        out[tid] = (group, (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
+def cpu_per_frame(samples: list[tuple[float, dict]], window: tuple[float, float], frame_s: float) -> dict:
+    """CPU [ms] per frame by thread group from (wall time, thread_cpu_s) samples: each thread's
+    CPU between its first and last sample inside ``window`` (the loop), summed per group, over
+    the time between the window's first and last samples, times the wall time of one frame
+    ``frame_s``. Threads that start or end inside the window count for the part they were seen."""
+    inside = [(t, c) for t, c in samples if window[0] <= t <= window[1] and c]
+    if len(inside) < 2 or inside[-1][0] <= inside[0][0]:
+        return {}
+    first: dict[str, tuple[str, float]] = {}
+    last: dict[str, tuple[str, float]] = {}
+    for _, c in inside:
+        for tid, v in c.items():
+            first.setdefault(tid, v)
+            last[tid] = v
+    span = inside[-1][0] - inside[0][0]
+    out: dict[str, float] = {}
+    for tid, (group, cpu1) in last.items():
+        out[group] = out.get(group, 0.0) + 1e3 * (cpu1 - first[tid][1]) / span * frame_s
+    return out
+
 
 def markers(tag: str) -> tuple[str, str]:
     """Begin / end comments around one generated block (one block per --tag)."""
@@ -82,6 +129,8 @@ def fly_once(renderer: str, duration: float, out: Path, profile: str | None, ove
     stats = {name: out / f"{name}-stages.json" for name in cmds}
     for name, p in stats.items():
         p.unlink(missing_ok=True)
+    cpu_samples: list[tuple[float, dict]] = []
+    plant_end = None
     wall0 = time.monotonic()
     try:
         for name in ("plant", "companion"):
@@ -102,7 +151,9 @@ def fly_once(renderer: str, duration: float, out: Path, profile: str | None, ove
                 raise RuntimeError(f"companion died (exit {procs['companion'].returncode}); see {out}")
             if time.monotonic() - wall0 > wall_timeout_s:
                 raise RuntimeError(f"no end after {wall_timeout_s:.0f} s of wall time; see {out}")
-            time.sleep(0.05)
+            cpu_samples.append((time.monotonic(), {n: thread_cpu_s(pr.pid) for n, pr in procs.items()}))
+            time.sleep(CPU_SAMPLE_S)
+        plant_end = time.monotonic()
     finally:
         for name in ("plant", "companion"):
             if name in procs:
@@ -121,6 +172,15 @@ def fly_once(renderer: str, duration: float, out: Path, profile: str | None, ove
            "plant_exit": procs["plant"].returncode, "out": str(out)}
     for name, p in stats.items():
         res[name] = json.loads(p.read_text()) if p.exists() else None
+    pl = res.get("plant") or {}
+    if plant_end is not None and pl.get("loop_s") and pl.get("frames"):
+        # The plant's loop ended within one sample of plant_end; its start is loop_s earlier.
+        window = (plant_end - pl["loop_s"], plant_end)
+        frame_s = pl["loop_s"] / pl["frames"]
+        res["cpu_ms_per_frame"] = {
+            name: cpu_per_frame([(t, c.get(name, {})) for t, c in cpu_samples], window, frame_s)
+            for name in ("plant", "companion")}
+        res["cpu_frame_wall_ms"] = 1e3 * frame_s
     if profile == "cprofile":
         res["profile"] = {name: top_functions(out / f"{name}.prof") for name in cmds}
     elif profile == "py-spy":
@@ -189,6 +249,12 @@ def print_result(r: dict) -> None:
         print(f"  {name}: {frames} frames, loop {s.get('loop_s', 0):.2f} s{extra}")
         for stage, sec in sorted(s["stages_s"].items(), key=lambda kv: -kv[1]):
             print(f"    {stage:<24} {1e3 * sec / frames:8.3f} ms/frame  ({sec:7.2f} s)")
+    cpu = r.get("cpu_ms_per_frame")
+    if cpu:
+        total = sum(sum(g.values()) for g in cpu.values())
+        parts = ", ".join(f"{n} {g}: {v:.2f}" for n, groups in cpu.items() for g, v in sorted(groups.items()))
+        print(f"  CPU per frame [ms]: {parts}; total {total:.2f} of {os.cpu_count()} x "
+              f"{r['cpu_frame_wall_ms']:.2f} ms of wall time per frame")
     for name, rows in (r.get("profile") or {}).items():
         print(f"  profile {name} (own time; cProfile: seconds, calls; py-spy: share, samples):")
         for func, tt, nc in rows:
@@ -215,6 +281,22 @@ def markdown(results: list[dict], header: str, command: str, tag: str = "main") 
                    f"{c.get('frame_to_setpoint_ms_p99', float('nan')):.2f} / "
                    f"{c.get('frame_to_setpoint_ms_max', float('nan')):.1f} | {pl.get('lockstep_timeouts', 0)} | "
                    f"{c.get('roi_hits', 0)} / {c.get('roi_fallbacks', 0)} |")
+    cpu_rows = [r for r in results if r.get("cpu_ms_per_frame")]
+    if cpu_rows:
+        out += ["", "CPU time per frame during the loop [ms] (user + system, per thread from /proc, sampled every "
+                f"{CPU_SAMPLE_S:g} s; zenoh = its runtime threads) against the wall time of a frame "
+                f"times the {os.cpu_count()} cores:", "",
+                "| renderer | plant main | plant zenoh | companion main | companion zenoh | other | total "
+                "| wall per frame x cores | used |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in cpu_rows:
+            c = r["cpu_ms_per_frame"]
+            pm, pz = c["plant"].get("main", 0.0), c["plant"].get("zenoh", 0.0)
+            cm, cz = c["companion"].get("main", 0.0), c["companion"].get("zenoh", 0.0)
+            other = c["plant"].get("other", 0.0) + c["companion"].get("other", 0.0)
+            total = pm + pz + cm + cz + other
+            avail = r["cpu_frame_wall_ms"] * (os.cpu_count() or 1)
+            out.append(f"| {r['renderer']} | {pm:.2f} | {pz:.2f} | {cm:.2f} | {cz:.2f} | {other:.2f} | {total:.2f} "
+                       f"| {avail:.2f} | {100 * total / avail:.0f} % |")
     for r in results:
         for name in ("plant", "companion"):
             st = r.get(name)
