@@ -314,6 +314,11 @@ class PlantLoop:
                     self.stages.start()   # the hold at t = 0 is not part of the loop's cost
                 if wait_start is not None and (self.latest_stamp_ms is None or self.latest_stamp_ms < awaited):
                     self.lockstep_timeouts += 1  # timed out, or the companion stopped streaming
+                    n = self.lockstep_timeouts
+                    if n <= 10 or n % 100 == 0:
+                        log.warning("lockstep: no setpoint for the frame at t = %.3f s after %.3f s of wall "
+                                    "time (timed out, or the companion stopped streaming); stepping on "
+                                    "(%d so far)", awaited / 1000.0, now - wait_start, n)
                     self.poll()                  # nothing is held back past a missed setpoint
                 self.released_ms = awaited
                 return True

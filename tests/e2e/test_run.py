@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -257,6 +258,11 @@ def lockstep_held_until_ms(*flights: Flight) -> float:
         late = np.flatnonzero((f.truth.t > 0.1) & np.isfinite(lat) & (lat > bound_ms))
         if late.size:
             cut = min(cut, f.truth.t[late[0]] * 1000.0 - 20.0)
+        # A frame whose setpoint never came leaves no latency reading; the plant logs it.
+        timeouts = re.findall(r"lockstep: no setpoint for the frame at t = ([0-9.]+) s",
+                              (f.out / "plant.log").read_text())
+        if timeouts:
+            cut = min(cut, float(timeouts[0]) * 1000.0 - 20.0)
     return cut
 
 

@@ -8,6 +8,7 @@ answers frame k. The plant runs PyBullet physics without a camera.
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import pytest
@@ -148,7 +149,8 @@ def test_offboard_loss_failsafe_on_sim_time(tmp_path, realtime):
     assert hi <= 1.0 + 2 * INNER_S + 1e-6
 
 
-def test_lockstep_advances_at_wall_pace_once_the_companion_stops(tmp_path):
+def test_lockstep_advances_at_wall_pace_once_the_companion_stops(tmp_path, caplog):
+    caplog.set_level("WARNING", logger="autopilot.app")
     with PlantThread(_scenario("autopilot.lockstep_timeout=0.2")) as h:
         c = h.companion
         start = _recv(c, "ATTITUDE").time_boot_ms
@@ -162,6 +164,13 @@ def test_lockstep_advances_at_wall_pace_once_the_companion_stops(tmp_path):
         assert h.loop.lockstep_timeouts >= 1
     # simulation time did not run away from the wall clock (paced), nor stall
     assert later.time_boot_ms - first <= 1000 * waited + 250
+    # each missed setpoint is logged with the frame it belonged to (a frame of the stream)
+    missed = [float(m.group(1)) for r in caplog.records
+              if (m := re.match(r"lockstep: no setpoint for the frame at t = ([0-9.]+) s", r.getMessage()))]
+    n = h.loop.lockstep_timeouts
+    assert len(missed) == sum(1 for i in range(1, n + 1) if i <= 10 or i % 100 == 0)   # the first 10, then 1 in 100
+    assert all(abs(t * 50 - round(t * 50)) < 1e-6 for t in missed)        # camera ticks (50 Hz)
+    assert all(start / 1000.0 <= t <= later.time_boot_ms / 1000.0 for t in missed)
 
 
 def test_wait_for_companion_holds_time_at_zero():
