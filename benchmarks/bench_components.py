@@ -43,6 +43,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from companion.detection import ArucoDetector  # noqa: E402
+from flightcore.process import add_cv_threads_argument, set_cv_threads  # noqa: E402
 from flightcore.config import Scenario  # noqa: E402
 from flightcore.frames import quat_from_euler, quat_to_matrix  # noqa: E402
 from sim.camera import FastRenderer, PyBulletRenderer  # noqa: E402
@@ -280,15 +281,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=200, help="timed calls per row (default 200)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.md")
     ap.add_argument("--no-write", action="store_true", help="print only")
-    ap.add_argument("--cv-threads", type=int, default=1, metavar="N",
-                    help="OpenCV threads (default 1, as the companion and plant run; 0 = OpenCV's default)")
+    add_cv_threads_argument(ap)
     args = ap.parse_args(argv)
     if args.repeat < 10:
         ap.error(f"--repeat {args.repeat}: need at least 10")
     if args.cv_threads < 0:
         ap.error(f"--cv-threads {args.cv_threads}: must be >= 0")
-    if args.cv_threads:
-        cv2.setNumThreads(args.cv_threads)
+    set_cv_threads(args.cv_threads)
     load = os.getloadavg()[0]
     rows = bench_camera(args.repeat) + bench_physics(args.repeat)
     section = render_section(rows, args.repeat, load, bench_detection_rate())

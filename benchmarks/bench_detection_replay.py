@@ -37,6 +37,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from companion.detection import ArucoDetector  # noqa: E402
+from flightcore.process import add_cv_threads_argument, set_cv_threads  # noqa: E402
 from flightcore.config import load_scenario  # noqa: E402
 from flightcore.frames import quat_from_euler  # noqa: E402
 from flightcore.state import TargetState  # noqa: E402
@@ -105,15 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run", type=Path, help="run folder (flight.tlog, scenario.toml)")
     ap.add_argument("--against", metavar="REV", help="also replay companion/detection.py at this git revision")
     ap.add_argument("--rounds", type=int, default=3, help="passes over the run per detector (default 3)")
-    ap.add_argument("--cv-threads", type=int, default=1, metavar="N",
-                    help="OpenCV threads (default 1, as the companion; 0 = OpenCV's default)")
+    add_cv_threads_argument(ap)
     args = ap.parse_args(argv)
     if args.rounds < 1:
         ap.error(f"--rounds {args.rounds}: need at least 1")
     if args.cv_threads < 0:
         ap.error(f"--cv-threads {args.cv_threads}: must be >= 0")
-    if args.cv_threads:
-        cv2.setNumThreads(args.cv_threads)
+    set_cv_threads(args.cv_threads)
     frames, scn = render_run(args.run)
     print(f"{args.run}: {len(frames)} frames {scn.camera.resolution[0]}x{scn.camera.resolution[1]}, "
           f"{cv2.getNumThreads()} cv2 thread(s), {args.rounds} passes")

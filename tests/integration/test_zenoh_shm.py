@@ -50,6 +50,14 @@ def frames(rng, sizes):
     return out
 
 
+def publish_and_read(pub: FramePublisher, src: ZenohSource, sent) -> list:
+    """Publish every (header, image) once the subscriber matches; the frames it reads back."""
+    wait_matching(pub)
+    for hdr, img in sent:
+        pub.publish_frame(hdr, img)
+    return [src.read(5.0) for _ in sent]
+
+
 def assert_same(frame, hdr, img):
     assert (frame.seq, frame.stamp_us) == (hdr.seq, hdr.stamp_us)
     assert frame.intrinsics == (hdr.fx, hdr.fy, hdr.cx, hdr.cy)
@@ -69,10 +77,7 @@ def test_shm_frames_arrive_bit_exact_with_and_without_shm_at_the_subscriber(sub_
         session = subscriber_session(endpoint, sub_shm)
         src = ZenohSource(wire.camera_key(), connect=endpoint, session=session)
         try:
-            wait_matching(pub)
-            for hdr, img in sent:
-                pub.publish_frame(hdr, img)
-            got = [src.read(5.0) for _ in sent]
+            got = publish_and_read(pub, src, sent)
         finally:
             src.close()
             session.close()
@@ -156,10 +161,7 @@ def test_no_shm_provider_means_bytes_for_every_frame(rng, caplog, monkeypatch):
     with FramePublisher(endpoint) as pub:
         src = ZenohSource(wire.camera_key(), connect=endpoint)
         try:
-            wait_matching(pub)
-            for hdr, img in sent:
-                pub.publish_frame(hdr, img)
-            got = [src.read(5.0) for _ in sent]
+            got = publish_and_read(pub, src, sent)
         finally:
             src.close()
         assert (pub.frames, pub.shm_frames, pub.shm_fallbacks) == (3, 0, 3)
