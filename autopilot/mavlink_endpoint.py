@@ -526,9 +526,9 @@ class MavlinkEndpoint:
             return self._send_due(snap, streams)
         finally:
             batch, self._batch = self._batch, None
+            self._flush(batch)   # the datagrams first: the companion waits for them, the log does not
             if self.tlog is not None:
                 self.tlog.write_many(self._batch_log, self.clock())
-            self._flush(batch)
 
     def _flush(self, batch: list[list[bytes]]) -> None:
         """Send each link's collected messages, several per datagram (as PX4 does), in order."""

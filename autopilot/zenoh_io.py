@@ -9,7 +9,7 @@ in real time they drop (the newest frame matters, not every frame).
 
 Frames go out in zenoh shared memory (``zenoh.shm``): each frame is written with
 :func:`flightcore.wire.pack_frame_into` into a fresh buffer from a provider sized for
-``shm_frames`` frames and put as a ``ZShm``. eclipse-zenoh 1.10's ``ZShmMut`` has no buffer
+``shm_capacity_frames`` frames and put as a ``ZShm``. eclipse-zenoh 1.10's ``ZShmMut`` has no buffer
 protocol and takes bytes only, so the pixels are copied twice (``tobytes``, then into SHM; a
 reused staging bytearray measured ~15 us slower per 640x480 frame with cold caches), against
 the bytes path's ``pack_frame`` copy, ZBytes conversion and zenoh's own copy into its SHM pool
@@ -46,7 +46,7 @@ class FramePublisher:
     listen : zenoh endpoint to listen on; vehicle : the ``<vehicle>`` part of the keys;
     blocking : CongestionControl.BLOCK (lockstep) instead of DROP;
     shm : publish frames in shared-memory buffers (False: always the bytes path);
-    shm_frames : frames the provider can hold at once (subscribers release a buffer when their
+    shm_capacity_frames : frames the provider can hold at once (subscribers release a buffer when their
         sample callback returns; a full provider means a bytes-path frame, not a wait).
 
     Counters: frames (all published), shm_frames (in shared memory), shm_fallbacks (bytes path
@@ -54,14 +54,14 @@ class FramePublisher:
     """
 
     def __init__(self, listen: str, vehicle: str = "1", blocking: bool = True, shm: bool = True,
-                 shm_frames: int = 8) -> None:
+                 shm_capacity_frames: int = 8) -> None:
         import zenoh
 
-        if shm_frames < 1:
-            raise ValueError(f"shm_frames must be >= 1, got {shm_frames}")
+        if shm_capacity_frames < 1:
+            raise ValueError(f"shm_capacity_frames must be >= 1, got {shm_capacity_frames}")
         self.listen = listen
         self.shm = shm
-        self.shm_capacity_frames = shm_frames
+        self.shm_capacity_frames = shm_capacity_frames
         self._ZError = zenoh.ZError
         self._provider = None          # zenoh.shm.ShmProvider, created for the first frame's size
         self._policy = None

@@ -62,6 +62,7 @@ CPU_SAMPLE_S = 0.1   # [s] between reads of the children's per-thread CPU times 
 # py-spy stacks that belong to each process's loop (function name as py-spy prints it).
 LOOPS = {"plant": ("PlantLoop.run (",), "companion": ("Companion.process (", "Companion.next_frame (")}
 
+
 def thread_cpu_s(pid: int) -> dict[str, tuple[str, float]]:
     """CPU time (user + system) [s] of each thread of a process from /proc, by thread id, with
     its group: "main" (the Python main thread), "zenoh" (zenoh's runtime threads: rx-, tx-,

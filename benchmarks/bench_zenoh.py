@@ -6,7 +6,7 @@ Run from the repository root:
 
 For each variant a publisher process (listening on a free ``tcp/127.0.0.1`` port, blocking
 congestion control, express, like the plant) sends 640x480 mono8 frames in the wire layout of
-``flightcore.wire`` (plus the 96-byte target sample before each frame, as the plant does), and a
+``flightcore.wire`` (plus the 96-byte target sample after each frame, as the plant does), and a
 subscriber process reads them with ``companion.camera_sources.ZenohSource`` (the companion's code)
 and answers each frame with a small UDP datagram (like the companion's setpoint). The publisher
 sends the next frame when the answer is in, at most one frame per ``--min-interval-ms``.
@@ -137,7 +137,7 @@ def _publisher(variant: str, listen: str, shm_frames: int):
     if variant.startswith("plant"):
         from autopilot.zenoh_io import FramePublisher
 
-        kwargs = {"shm": False} if variant == "plant-noshm" else {"shm_frames": shm_frames}
+        kwargs = {"shm": False} if variant == "plant-noshm" else {"shm_capacity_frames": shm_frames}
         fp = FramePublisher(listen, blocking=True, **kwargs)
         return (fp.publish_frame, lambda stamp: fp.publish_target(stamp, (0.0,) * 11),
                 lambda: fp.matching, fp.close)
@@ -202,10 +202,10 @@ def run_pub(args: argparse.Namespace) -> int:
             if wait > 0:
                 time.sleep(wait)
             hdr = wire.FrameHeader(seq, seq * 20_000, WIDTH, HEIGHT, "mono8", 528.7, 528.7, 320.0, 240.0)
-            put_target(seq * 20_000)
             t0 = time.monotonic()
             put_frame(hdr, images[seq % len(images)])
             t1 = time.monotonic()
+            put_target(seq * 20_000)
             last = t0
             answered = False
             while not answered:

@@ -89,6 +89,8 @@ class MessagePacker:
     def payload(self, *fields: Any) -> bytes:
         """The payload bytes (trailing zeros removed) of one message with these field values
         (trailing extension fields left out take their defaults)."""
+        if len(fields) > self._n_fields:
+            raise ValueError(f"{self.msg_class.msgname}: {len(fields)} fields given, {self._n_fields} expected")
         if len(fields) < self._n_fields:
             missing = self._defaults[len(fields):]
             if any(d is inspect.Parameter.empty for d in missing):

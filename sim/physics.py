@@ -3,12 +3,16 @@
 Only this module (and the PyBullet renderer in sim/camera.py) imports pybullet. It applies the
 wrench of the paper's model, Eq. (2)–(5), to one PyBullet body and reads the state back:
 
-* thrust −T e3 in body FRD (Eq. (3)), rotated to NED here and applied at the centre of mass;
-* torque τ in body FRD (Eq. (5)), rotated to NED here and applied with ``WORLD_FRAME``
-  (``LINK_FRAME`` torques on a base were swapped with world-frame ones in some Bullet versions,
-  bullet3 issue 1949; rotating ourselves makes the result independent of that);
-* drag δ, inertial NED (Eq. (2), the R⁻¹δ term in inertial form), given by the caller;
-* gravity m g e3 by PyBullet itself: ``setGravity(0, 0, +g)``, since the world is NED.
+* thrust −T e3 in body FRD (Eq. (3)), applied with ``LINK_FRAME`` at the base origin (= the
+  centre of mass), so Bullet rotates it by the attitude of each internal step;
+* torque τ in body FRD (Eq. (5)), applied with ``LINK_FRAME`` likewise. Some Bullet versions
+  applied a base's LINK_FRAME torque in the world frame (bullet3 issue 1949); pybullet 3.2.7
+  does not, and tests/integration/test_physics.py's torque steps at roll 30° / yaw 90° and
+  mixed attitudes (τ/J on each body axis within 1 %) guard it for any version installed;
+* drag δ, inertial NED (Eq. (2), the R⁻¹δ term in inertial form), given by the caller, and
+  gravity m g e3 together as PyBullet's uniform field: ``setGravity(δ/m + g e3)`` (the world
+  is NED), set once per step when it changes — a uniform field acts at the centre of mass, so
+  this is m g e3 + δ there with no lever arm (the ground and the renderer's board are static).
 
 Frames and conversions (DESIGN §3): PyBullet world = NED, body axes = FRD, so PyBullet's base
 orientation *is* the attitude quaternion (body -> NED) in (x, y, z, w) order. The order swap

@@ -49,8 +49,7 @@ def test_cropped_search_equals_the_whole_frame(view) -> None:
     img = _render(view)
     full = ArucoDetector(TP.dictionary, TP.marker_ids, content_crop=False).detect(img)
     crop = ArucoDetector(TP.dictionary, TP.marker_ids).detect(img)
-    if view in FOUND:
-        assert full.count == FOUND[view], f"{view}: the view no longer shows {FOUND[view]} markers"
+    assert full.count == FOUND[view], f"{view}: the view no longer shows {FOUND[view]} markers"
     assert crop.ids == full.ids
     # Same pixels, same candidates: only float32 rounding of the shifted coordinates differs
     # (measured <= 4.6e-5 px over these views).

@@ -275,7 +275,7 @@ def test_frames_and_target_truth_on_zenoh_drive_the_lockstep():
         assert [x.seq for x, _ in headers[5:]] == [s // 20000 for s in stamps]
         # the attitude of a frame's stamp was sent before the frame
         assert all(s // 1000 in att_ms for s in stamps[:-1])
-        # target truth: published before each frame, same stamp
+        # target truth: published right after each frame, same stamp
         got = {}
         while not targets.empty():
             st, vals = wire.unpack_target(targets.get())

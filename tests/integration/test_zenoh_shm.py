@@ -110,7 +110,7 @@ def test_bytes_path_when_shm_is_off_or_no_buffer_is_free(rng, caplog):
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     held: list = []   # a subscriber that keeps every sample's payload (and so its SHM buffer)
-    with FramePublisher(endpoint, shm_frames=2) as pub:
+    with FramePublisher(endpoint, shm_capacity_frames=2) as pub:
         session = subscriber_session(endpoint, True)
         sub = session.declare_subscriber(wire.camera_key(), lambda s: held.append(s.payload))
         try:

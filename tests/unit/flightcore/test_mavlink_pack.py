@@ -86,6 +86,14 @@ def test_frames_parse_back_to_the_values():
     assert m.time_usec == 123456789 and m.array_id == 2 and list(m.data) == data
 
 
+def test_too_many_or_too_few_fields_are_named():
+    pk = MessagePacker(M.MAVLink_attitude_message)
+    with pytest.raises(ValueError, match="ATTITUDE: 9 fields given, 7 expected"):
+        pk.payload(1, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 99.0, "junk")
+    with pytest.raises(ValueError, match="ATTITUDE: 3 fields given, 7 expected"):
+        pk.payload(1, 0.1, 0.2)   # no defaults for non-extension fields
+
+
 def test_wrong_array_length_is_named():
     pk = MessagePacker(M.MAVLink_attitude_quaternion_message)
     with pytest.raises(ValueError, match="repr_offset_q"):
