@@ -131,22 +131,35 @@ def _time_label(bases: set[str]) -> str:
     return " / ".join(_TIME_LABEL[b] for b in sorted(bases)) if bases else "t [s]"
 
 
-def _truth_time_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str, str]],
-                     what: str) -> tuple[Figure | None, list[str]]:
-    """One subplot per truth column (name, y label)."""
-    have = [r for r in runs if r.series.truth is not None and all(r.series.truth.has(c) for c, _ in cols)]
-    skipped = [f"{r.label}: {what} (needs simulation truth)" for r in runs if r not in have]
+def _columns_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str, str]], what: str, *,
+                  table: str, need: Callable, missing: str, xlabel: str) -> tuple[Figure | None, list[str]]:
+    """One subplot per column (name, y label) of each run's ``table`` series ("truth" or
+    "ibvs"); runs whose table fails ``need`` (all / any over the column checks) are skipped
+    with ``missing`` as the reason."""
+    def usable(r: RunData) -> bool:
+        tab = getattr(r.series, table)
+        return tab is not None and need(tab.has(c) for c, _ in cols)
+
+    have = [r for r in runs if usable(r)]
+    skipped = [f"{r.label}: {what} ({missing})" for r in runs if r not in have]
     if not have:
         return None, skipped
     fig, axes = _new(len(cols), title)
     for ax, (col, ylabel) in zip(axes, cols):
         for i, r in enumerate(runs):
             if r in have:
-                tr = r.series.truth
-                _plot(ax, tr.t, tr[col], f"{r.label}:{col}", f"{r.label}", color=_color(i))
+                tab = getattr(r.series, table)
+                _plot(ax, tab.t, tab[col], f"{r.label}:{col}", r.label, color=_color(i))
         ax.set_ylabel(ylabel)
     _shade(axes, runs, have)
-    return _finish(fig, axes, _TIME_LABEL["sim"]), skipped
+    return _finish(fig, axes, xlabel), skipped
+
+
+def _truth_time_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str, str]],
+                     what: str) -> tuple[Figure | None, list[str]]:
+    """One subplot per truth column (name, y label); runs without every column are skipped."""
+    return _columns_plot(runs, title, cols, what, table="truth", need=all, missing="needs simulation truth",
+                         xlabel=_TIME_LABEL["sim"])
 
 
 def fig_drag(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
@@ -276,19 +289,10 @@ def fig_positions(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
 
 def _ibvs_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str, str]],
                what: str) -> tuple[Figure | None, list[str]]:
-    have = [r for r in runs if r.series.ibvs is not None and any(r.series.ibvs.has(c) for c, _ in cols)]
-    skipped = [f"{r.label}: {what} (needs the companion's IBVS DEBUG_FLOAT_ARRAY)" for r in runs if r not in have]
-    if not have:
-        return None, skipped
-    fig, axes = _new(len(cols), title)
-    for ax, (col, ylabel) in zip(axes, cols):
-        for i, r in enumerate(runs):
-            if r in have:
-                ib = r.series.ibvs
-                _plot(ax, ib.t, ib[col], f"{r.label}:{col}", r.label, color=_color(i))
-        ax.set_ylabel(ylabel)
-    _shade(axes, runs, have)
-    return _finish(fig, axes, "t [s] (frame time = simulation time)"), skipped
+    """One subplot per IBVS signal column; runs with none of the columns are skipped."""
+    return _columns_plot(runs, title, cols, what, table="ibvs", need=any,
+                         missing="needs the companion's IBVS DEBUG_FLOAT_ARRAY",
+                         xlabel="t [s] (frame time = simulation time)")
 
 
 def fig_errors(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
