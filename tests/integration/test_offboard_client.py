@@ -182,6 +182,14 @@ def scenario():
                                    "companion.lost_hold=1.0"])
 
 
+@pytest.fixture
+def views(scenario):
+    """(seen, blank, intr): the board from z_d, the same view without it, and the intrinsics."""
+    seen, intr = board_image(scenario, True)
+    blank, _ = board_image(scenario, False)
+    return seen, blank, intr
+
+
 class Companion:
     """companion.app.run on a thread with an in-process frame source."""
 
@@ -217,13 +225,12 @@ class Companion:
         return self.summary
 
 
-def test_px4_offboard_sequence_target_lost_hover_hold_and_reengage(scenario, tmp_path):
+def test_px4_offboard_sequence_target_lost_hover_hold_and_reengage(scenario, views, tmp_path):
     sc = scenario
     port = free_udp_port()
     ap = ScriptedAutopilot(port, "px4")
     comp = Companion(sc, port, tmp_path)
-    seen, _ = board_image(sc, True)
-    blank, intr = board_image(sc, False)
+    seen, blank, intr = views
     try:
         ap.wait_companion()
         for _ in range(40):
@@ -284,13 +291,12 @@ def test_px4_offboard_sequence_target_lost_hover_hold_and_reengage(scenario, tmp
     assert (tmp_path / "scenario.toml").exists()
 
 
-def test_pilot_takeover_stops_commanding_but_keeps_answering_frames(scenario, tmp_path):
+def test_pilot_takeover_stops_commanding_but_keeps_answering_frames(scenario, views, tmp_path):
     sc = scenario
     port = free_udp_port()
     ap = ScriptedAutopilot(port, "px4")
     comp = Companion(sc, port, tmp_path)
-    seen, intr = board_image(sc, True)
-    blank, _ = board_image(sc, False)
+    seen, blank, intr = views
     try:
         ap.wait_companion()
         for _ in range(35):
@@ -314,9 +320,9 @@ def test_pilot_takeover_stops_commanding_but_keeps_answering_frames(scenario, tm
     assert all(ap.setpoints[k * DT_MS].thrust == pytest.approx(hover, abs=1e-6) for k in range(36, 245))
 
 
-def test_ardupilot_refuses_without_guid_options_bit3_and_engages_guided_nogps_with_it(scenario, tmp_path):
+def test_ardupilot_refuses_without_guid_options_bit3_and_engages_guided_nogps_with_it(scenario, views, tmp_path):
     sc = scenario
-    seen, intr = board_image(sc, True)
+    seen, _, intr = views
     # with bit 3 set: GUIDED_NOGPS at engage_after, LOITER when the run ends while commanding
     for options, expect in ((0.0, []), (8.0, [(25, AP_GUIDED_NOGPS, 0), (40, AP_LOITER, 0)])):
         port = free_udp_port()
@@ -342,9 +348,9 @@ def test_ardupilot_refuses_without_guid_options_bit3_and_engages_guided_nogps_wi
             assert ap.ibvs[39 * DT_MS]["state"] == STATE["tracking"]
 
 
-def test_restarted_companion_takes_over_again(scenario, tmp_path):
+def test_restarted_companion_takes_over_again(scenario, views, tmp_path):
     sc = scenario
-    seen, intr = board_image(sc, True)
+    seen, _, intr = views
     port = free_udp_port()
     ap = ScriptedAutopilot(port, "px4")
     try:
@@ -383,14 +389,14 @@ def test_restarted_companion_takes_over_again(scenario, tmp_path):
     assert ap.ibvs[(k0 + 39) * DT_MS]["state"] == STATE["tracking"]
 
 
-def test_signed_link(scenario, tmp_path):
+def test_signed_link(scenario, views, tmp_path):
     sc = scenario
     key = bytes(range(32))
     (tmp_path / "key").write_text(key.hex() + "\n")
     from companion.offboard import load_signing_key
 
     assert load_signing_key(tmp_path / "key") == key
-    seen, intr = board_image(sc, True)
+    seen, _, intr = views
     port = free_udp_port()
     ap = ScriptedAutopilot(port, "px4", signing_key=key)
     comp = Companion(sc, port, tmp_path, signing_key=key)
@@ -407,9 +413,9 @@ def test_signed_link(scenario, tmp_path):
     assert math.isfinite(ap.ibvs[29 * DT_MS]["zeta_z"])
 
 
-def test_dry_run_computes_and_reports_but_never_commands(scenario, tmp_path):
+def test_dry_run_computes_and_reports_but_never_commands(scenario, views, tmp_path):
     sc = scenario
-    seen, intr = board_image(sc, True)
+    seen, _, intr = views
     port = free_udp_port()
     ap = ScriptedAutopilot(port, "px4")
     comp = Companion(sc, port, tmp_path, dry_run=True)
@@ -479,9 +485,9 @@ def test_link_loss_is_reported_and_a_failed_connection_is_reopened():
         ap.close()
 
 
-def test_arm_flag_arms_a_disarmed_vehicle_before_requesting_offboard(scenario, tmp_path):
+def test_arm_flag_arms_a_disarmed_vehicle_before_requesting_offboard(scenario, views, tmp_path):
     sc = scenario
-    seen, intr = board_image(sc, True)
+    seen, _, intr = views
     port = free_udp_port()
     ap = ScriptedAutopilot(port, "px4", armed=False)
     comp = Companion(sc, port, tmp_path, arm=True)
