@@ -169,6 +169,11 @@ class ScriptedAutopilot:
         assert self.pump(5.0, until_stamp=t_ms), f"no setpoint stamped {t_ms} ms"
         self.k += 1
 
+    def steps(self, source: QueueSource, image, intr, n: int) -> None:
+        """n frames of the same image (see :meth:`step`)."""
+        for _ in range(n):
+            self.step(source, image, intr)
+
     def modes_requested(self):
         return [(k, int(m.param2), int(m.param3)) for k, m in self.commands if m.command == 176]
 
@@ -233,12 +238,9 @@ def test_px4_offboard_sequence_target_lost_hover_hold_and_reengage(scenario, vie
     seen, blank, intr = views
     try:
         ap.wait_companion()
-        for _ in range(40):
-            ap.step(comp.source, seen, intr)
-        for _ in range(70):
-            ap.step(comp.source, blank, intr)
-        for _ in range(40):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 40)
+        ap.steps(comp.source, blank, intr, 70)
+        ap.steps(comp.source, seen, intr, 40)
         summary = comp.finish(ap)
     finally:
         ap.close()
@@ -299,14 +301,12 @@ def test_pilot_takeover_stops_commanding_but_keeps_answering_frames(scenario, vi
     seen, blank, intr = views
     try:
         ap.wait_companion()
-        for _ in range(35):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 35)
         ap.set_mode(PX4_POSCTL)          # the pilot flips the mode switch
         for k in range(150):
             ap.step(comp.source, seen if k % 50 < 30 else blank, intr)
         ap.set_mode(PX4_HOLD)            # ... and parks it in hold: still the pilot's choice
-        for _ in range(60):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 60)
         comp.finish(ap)
     finally:
         ap.close()
@@ -331,8 +331,7 @@ def test_ardupilot_refuses_without_guid_options_bit3_and_engages_guided_nogps_wi
         comp = Companion(sc, port, out)
         try:
             ap.wait_companion()
-            for _ in range(40):
-                ap.step(comp.source, seen, intr)
+            ap.steps(comp.source, seen, intr, 40)
             comp.finish(ap)
         finally:
             ap.close()
@@ -357,8 +356,7 @@ def test_restarted_companion_takes_over_again(scenario, views, tmp_path):
         # first companion: engages, then dies without a goodbye (vehicle stays in OFFBOARD)
         comp = Companion(sc, port, tmp_path / "a", hold_on_exit=False)
         ap.wait_companion()
-        for _ in range(40):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 40)
         comp.finish(ap)
         assert ap.mode == PX4_OFFBOARD and len(ap.modes_requested()) == 1
         # second companion on the same port, mid-flight: sees OFFBOARD, takes over without a request
@@ -366,8 +364,7 @@ def test_restarted_companion_takes_over_again(scenario, views, tmp_path):
         comp = Companion(sc, port, tmp_path / "b")
         ap.wait_companion()
         k0 = ap.k
-        for _ in range(40):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 40)
         assert len(ap.modes_requested()) == 1
         comp.finish(ap)                       # a clean stop while commanding hands back in hold
         assert ap.ibvs[(k0 + 24) * DT_MS]["state"] == STATE["streaming"]
@@ -379,8 +376,7 @@ def test_restarted_companion_takes_over_again(scenario, views, tmp_path):
         comp = Companion(sc, port, tmp_path / "c")
         ap.wait_companion()
         k0 = ap.k
-        for _ in range(40):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 40)
         comp.finish(ap)
     finally:
         ap.close()
@@ -402,8 +398,7 @@ def test_signed_link(scenario, views, tmp_path):
     comp = Companion(sc, port, tmp_path, signing_key=key)
     try:
         ap.wait_companion()
-        for _ in range(30):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 30)
         comp.finish(ap)
     finally:
         ap.close()
@@ -421,8 +416,7 @@ def test_dry_run_computes_and_reports_but_never_commands(scenario, views, tmp_pa
     comp = Companion(sc, port, tmp_path, dry_run=True)
     try:
         ap.wait_companion()
-        for _ in range(60):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 60)
         comp.finish(ap)
     finally:
         ap.close()
@@ -493,8 +487,7 @@ def test_arm_flag_arms_a_disarmed_vehicle_before_requesting_offboard(scenario, v
     comp = Companion(sc, port, tmp_path, arm=True)
     try:
         ap.wait_companion()
-        for _ in range(40):
-            ap.step(comp.source, seen, intr)
+        ap.steps(comp.source, seen, intr, 40)
         comp.finish(ap)
     finally:
         ap.close()
