@@ -28,6 +28,18 @@ def client(source_component: int = wire.COMPANION_COMPID, source_system: int = w
     return conn
 
 
+def tlog_messages(path) -> list:
+    """Every message of a tlog, read with pymavlink (the reader real tools use, independent of
+    skyservo.tlog), in file order."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path))
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out
+
+
 def recv(conn, mtype: str, cond=lambda m: True, n: int = 20000, timeout_s: float = 5.0):
     """The next ``mtype`` message satisfying ``cond``, skipping at most ``n`` others; None when
     nothing of that type arrives within ``timeout_s``."""

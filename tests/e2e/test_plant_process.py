@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from autopilot.harness import tlog_messages
 from skyservo.run import free_port
 
 pytestmark = pytest.mark.e2e
@@ -28,18 +29,6 @@ def _plant(out: Path, *extra: str) -> subprocess.Popen:
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _read_tlog(path: Path) -> list:
-    from pymavlink import mavutil
-
-    log = mavutil.mavlink_connection(str(path))
-    msgs = []
-    while True:
-        m = log.recv_match()
-        if m is None:
-            return msgs
-        msgs.append(m)
-
-
 def _wait_for_messages(path: Path, proc, n_bytes: int = 20000, timeout_s: float = 60.0) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end and proc.poll() is None:
@@ -56,7 +45,7 @@ def test_runs_to_duration_and_writes_outputs(tmp_path):
     out = tmp_path / "run"
     assert (out / "scenario.toml").read_text().count("[autopilot]") == 1
     assert "duration reached" in (out / "plant.log").read_text()
-    msgs = _read_tlog(out / "flight.tlog")
+    msgs = tlog_messages(out / "flight.tlog")
     att = [m.time_boot_ms for m in msgs if m.get_type() == "ATTITUDE"]
     assert att[0] == 0 and att[-1] == 1000 and len(att) == 51    # 50 Hz of sim time, both ends
 
@@ -69,7 +58,7 @@ def test_signals_stop_cleanly_with_the_tlog_flushed(tmp_path, sig, code):
     _, err = p.communicate(timeout=60)
     assert p.returncode == code, err
     assert "closed with" in (tmp_path / "plant.log").read_text()
-    assert len([m for m in _read_tlog(tmp_path / "flight.tlog") if m.get_type() == "HEARTBEAT"]) >= 1
+    assert len([m for m in tlog_messages(tmp_path / "flight.tlog") if m.get_type() == "HEARTBEAT"]) >= 1
 
 
 def test_sigkill_leaves_a_readable_tlog(tmp_path):
@@ -79,7 +68,7 @@ def test_sigkill_leaves_a_readable_tlog(tmp_path):
     p.communicate(timeout=60)
     path = tmp_path / "flight.tlog"
     data = path.read_bytes()
-    msgs = _read_tlog(path)
+    msgs = tlog_messages(path)
     assert len(msgs) > 100
     # every byte belongs to a whole record (8-byte stamp + frame): one write(2) per record
     assert sum(8 + len(m.get_msgbuf()) for m in msgs) == len(data)
@@ -91,7 +80,7 @@ def test_crash_stops_with_exit_3_and_a_clear_message(tmp_path):
     _, err = p.communicate(timeout=120)
     assert p.returncode == 3, err
     assert "crashed" in err
-    texts = [m.text for m in _read_tlog(tmp_path / "flight.tlog") if m.get_type() == "STATUSTEXT"]
+    texts = [m.text for m in tlog_messages(tmp_path / "flight.tlog") if m.get_type() == "STATUSTEXT"]
     assert any(t.startswith("CRASH") for t in texts)
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autopilot.harness import tlog_messages
 from flightcore.config import dump_scenario, load_scenario, with_seed
 
 pytestmark = pytest.mark.e2e
@@ -52,17 +53,6 @@ def run_cli(out: Path, *args: str, timeout_s: float = 300.0) -> subprocess.Compl
     return subprocess.run([*SKYSERVO, "run", "--out", str(out), *args], stdin=subprocess.DEVNULL,
                           capture_output=True, text=True, timeout=timeout_s, env=env)
 
-
-def messages(tlog: Path) -> list:
-    from pymavlink import mavutil
-
-    log = mavutil.mavlink_connection(str(tlog))
-    out = []
-    while True:
-        m = log.recv_match()
-        if m is None:
-            return out
-        out.append(m)
 
 
 def truth(tlog: Path):
@@ -152,7 +142,7 @@ class Flight:
         self.out = out
         self.proc = proc
         self.tlog = out / "flight.tlog"
-        self.msgs = messages(self.tlog)
+        self.msgs = tlog_messages(self.tlog)
         self.truth = truth(self.tlog)
         self.metrics = json.loads((out / "metrics.json").read_text())
 
@@ -357,7 +347,7 @@ def test_a_killed_companion_is_reported_and_the_plant_fails_safe(tmp_path, capsy
     assert report.startswith("companion ended early: killed by SIGKILL (exit code -9)")
     assert "offboard engaged: tracking" in report      # its last log lines
     assert report in err
-    msgs = messages(tmp_path / "flight.tlog")
+    msgs = tlog_messages(tmp_path / "flight.tlog")
     last_sp, t_fs = _assert_offboard_loss_failsafe(msgs, sc.autopilot.offboard_loss_timeout)
     assert state["t_kill"] - 0.1 <= last_sp <= state["t_kill"] + 0.5
     # The run stopped the plant soon after the failsafe, not at the scenario's 30 s.
@@ -381,7 +371,7 @@ def test_a_restarted_companion_re_engages_and_tracks_again(tmp_path, capsys):
     capsys.readouterr()
     assert state.get("restarted") and state["failsafe_seen"]
     assert res.code == EXIT_OK and res.failures == [], res
-    msgs = messages(tmp_path / "flight.tlog")
+    msgs = tlog_messages(tmp_path / "flight.tlog")
     _, t_fs = _assert_offboard_loss_failsafe(msgs, sc.autopilot.offboard_loss_timeout)
     modes = vehicle_modes(msgs)
     assert modes[-3:] == [PX4_OFFBOARD, PX4_HOLD, PX4_OFFBOARD], modes
@@ -415,7 +405,7 @@ def test_a_crash_ends_the_run_with_crashed_true_and_exit_3(tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["crashed"] is True and m["duration_s"] < 0.1
     assert "hard landing" in proc.stderr and "3.00 m/s into the ground" in proc.stderr
-    assert any(t.startswith("CRASH: hard landing") for _, t in statustexts(messages(out / "flight.tlog")))
+    assert any(t.startswith("CRASH: hard landing") for _, t in statustexts(tlog_messages(out / "flight.tlog")))
 
 
 def test_ctrl_c_stops_both_children_with_the_logs_flushed(tmp_path):
@@ -444,7 +434,7 @@ def test_ctrl_c_stops_both_children_with_the_logs_flushed(tmp_path):
     assert "closed with" in (out / "plant.log").read_text()
     assert "interrupted: stopping" in (out / "companion.log").read_text()
     assert "companion finished: interrupted" in (out / "companion.stderr").read_text()
-    msgs = messages(out / "flight.tlog")
+    msgs = tlog_messages(out / "flight.tlog")
     assert_whole_records(out / "flight.tlog", msgs)
     assert len(local_positions(msgs)) > 100
     m = json.loads((out / "metrics.json").read_text())

@@ -161,19 +161,24 @@ def _in_offboard(pers, t_last: float) -> ModeState:
     return ms
 
 
+def _tick_until_event(ms: ModeState, t_last: float, ap, pers, n_max: int, mode_before: str | None = None):
+    """Tick every DT after t_last until the mode machine reports an event (at most n_max ticks);
+    (state, events, time it fired or None). mode_before: the mode every earlier tick must keep."""
+    for n in range(1, n_max):
+        t = t_last + n * DT
+        ms, events = tick(ms, t, ap, pers)
+        if events:
+            return ms, events, t
+        if mode_before is not None:
+            assert ms.mode == mode_before
+    return ms, [], None
+
+
 @pytest.mark.parametrize("timeout", [1.0, 0.5])
 def test_px4_offboard_loss_fires_at_com_of_loss_t(timeout: float) -> None:
     ap = dataclasses.replace(AP, offboard_loss_timeout=timeout)
     t_last = 12.34
-    ms = _in_offboard(PX4, t_last)
-    fired = None
-    for n in range(1, 400):
-        t = t_last + n * DT
-        ms, events = tick(ms, t, ap, PX4)
-        if events:
-            fired = t
-            break
-        assert ms.mode == "OFFBOARD"
+    ms, events, fired = _tick_until_event(_in_offboard(PX4, t_last), t_last, ap, PX4, 400, "OFFBOARD")
     assert fired is not None
     assert abs((fired - t_last) - timeout) <= DT + 1e-9
     assert ms.mode == "HOLD" and ms.failsafe == "offboard_lost" and ms.hold_point is None
@@ -201,15 +206,8 @@ def test_px4_offboard_holds_while_setpoints_stream() -> None:
 
 def test_ardupilot_guided_timeout_levels_stays_and_recovers() -> None:
     t_last = 7.0
-    ms = _in_offboard(APM, t_last)
-    fired = None
-    for n in range(1, 500):
-        t = t_last + n * DT
-        ms, events = tick(ms, t, AP, APM)
-        if events:
-            fired = t
-            break
-    assert abs((fired - t_last) - 3.0) <= DT + 1e-9
+    ms, events, fired = _tick_until_event(_in_offboard(APM, t_last), t_last, AP, APM, 500)
+    assert fired is not None and abs((fired - t_last) - 3.0) <= DT + 1e-9
     assert ms.mode == "GUIDED_NOGPS" and ms.guided_timed_out
     assert control_source(ms, APM) == "level_hold_altitude"
     assert APM.heartbeat_fields(ms.mode, ms.armed) == (209, 20)

@@ -50,6 +50,12 @@ class TlogBuilder:
         mav.seq = (mav.seq + 1) % 256          # pack() does not advance it; send() would
         self.records.append((wall_time_s, bytes(msg.get_msgbuf()), msg.get_type()))
 
+    def add_truth(self, wall_time_s: float, time_us: int, values: dict[str, float],
+                  compid: int = wire.TRUTH_COMPID) -> None:
+        """A TRUTH DEBUG_FLOAT_ARRAY (layout flightcore.wire.TRUTH) stamped time_us, from compid."""
+        self.add(wall_time_s, mavlink.MAVLink_debug_float_array_message(
+            time_us, wire.TRUTH.name.encode(), wire.TRUTH.array_id, wire.TRUTH.pack(values)), compid=compid)
+
     def add_raw(self, wall_time_s: float, frame: bytes, name: str) -> None:
         self.records.append((wall_time_s, frame, name))
 

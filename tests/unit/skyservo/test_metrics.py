@@ -122,8 +122,7 @@ def test_never_converging_and_never_offboard(lb, tlog_builder, tmp_path):
 
     b = tlog_builder
     for k in range(0, 700):
-        b.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
-            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(values(k))), compid=wire.TRUTH_COMPID)
+        b.add_truth(lb.wall(k), k * 20000, values(k))
     m = compute_metrics(b.write(tmp_path / "nc.tlog"), lb.scripted_scenario())
     assert m["xy_converge_time_s"] is None
     assert "never converged" in m["unavailable"]["xy_converge_time_s"]
@@ -133,8 +132,7 @@ def test_never_converging_and_never_offboard(lb, tlog_builder, tmp_path):
     for k in range(0, 300):
         v = lb.truth_values(k)
         v["offboard"] = 0.0
-        b2.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
-            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(v)), compid=wire.TRUTH_COMPID)
+        b2.add_truth(lb.wall(k), k * 20000, v)
     m2 = compute_metrics(b2.write(tmp_path / "no_off.tlog"), lb.scripted_scenario())
     assert m2["offboard_time_s"] == 0.0
     for key in ("fov_retention", "xy_converge_time_s", "altitude_converge_time_s"):
@@ -145,8 +143,7 @@ def test_crash_is_reported(lb, tlog_builder, tmp_path):
     for k in range(0, 100):
         v = lb.truth_values(k)
         v["crashed"] = 1.0 if k >= 90 else 0.0
-        tlog_builder.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
-            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(v)), compid=wire.TRUTH_COMPID)
+        tlog_builder.add_truth(lb.wall(k), k * 20000, v)
     m = compute_metrics(tlog_builder.write(tmp_path / "crash.tlog"))
     assert m["crashed"] is True
     assert m["duration_s"] == pytest.approx(99 / 50)
@@ -155,8 +152,7 @@ def test_crash_is_reported(lb, tlog_builder, tmp_path):
 def test_truth_from_another_component_is_not_truth(lb, tlog_builder, tmp_path):
     """A SIMTRUTH-shaped array from the companion (compid 191) must not count."""
     for k in range(0, 100):
-        tlog_builder.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
-            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(k))), compid=wire.COMPANION_COMPID)
+        tlog_builder.add_truth(lb.wall(k), k * 20000, lb.truth_values(k), compid=wire.COMPANION_COMPID)
     m = compute_metrics(tlog_builder.write(tmp_path / "fake.tlog"))
     assert m["thrust_max_n"] is None and "no simulation truth" in m["unavailable"]["thrust_max_n"]
 
@@ -191,11 +187,9 @@ def test_damaged_log_still_yields_metrics(scripted_flight, tmp_path):
 def test_rtf_excludes_a_plant_waiting_at_time_zero(lb, tlog_builder, tmp_path):
     """A plant holding simulation time at 0 (waiting for the companion) repeats t = 0 for 5 s of wall time."""
     for j in range(6):
-        tlog_builder.add(lb.W0 - 5.0 + j, mavlink.MAVLink_debug_float_array_message(
-            0, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(0))), compid=wire.TRUTH_COMPID)
+        tlog_builder.add_truth(lb.W0 - 5.0 + j, 0, lb.truth_values(0))
     for k in range(1, 500):
-        tlog_builder.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
-            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(k))), compid=wire.TRUTH_COMPID)
+        tlog_builder.add_truth(lb.wall(k), k * 20000, lb.truth_values(k))
     m = compute_metrics(tlog_builder.write(tmp_path / "wait.tlog"))
     assert m["rtf"] == pytest.approx(2.0)
     assert m["duration_s"] == pytest.approx(499 / 50)
@@ -203,10 +197,8 @@ def test_rtf_excludes_a_plant_waiting_at_time_zero(lb, tlog_builder, tmp_path):
 
 def test_rtf_excludes_the_start_up_wait_after_the_first_sample(lb, tlog_builder, tmp_path):
     """One t = 0 sample, then 5 s of wall time while the companion starts, then the flight at 2x."""
-    tlog_builder.add(lb.W0 - 5.0, mavlink.MAVLink_debug_float_array_message(
-        0, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(0))), compid=wire.TRUTH_COMPID)
+    tlog_builder.add_truth(lb.W0 - 5.0, 0, lb.truth_values(0))
     for k in range(1, 500):
-        tlog_builder.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(
-            k * 20000, b"SIMTRUTH", 1, wire.TRUTH.pack(lb.truth_values(k))), compid=wire.TRUTH_COMPID)
+        tlog_builder.add_truth(lb.wall(k), k * 20000, lb.truth_values(k))
     m = compute_metrics(tlog_builder.write(tmp_path / "startup.tlog"))
     assert m["rtf"] == pytest.approx(2.0)
