@@ -269,6 +269,7 @@ class OffboardClient:
         self.through_ms: int | None = None   # newest autopilot ATTITUDE stamp read under poll(until_ms)
         self._packers: dict[type, Any] = {}  # flightcore.mavlink_pack.MessagePacker by message class
         self._decoders: dict[int, Any] = {}  # flightcore.mavlink_pack.MessageDecoder by message id
+        self._dialect: Any = None             # pymavlink's ardupilotmega module, set on connect
 
     # -- lifecycle --------------------------------------------------------------------------
 
@@ -292,15 +293,16 @@ class OffboardClient:
         if self._conn.WIRE_PROTOCOL_VERSION != "2.0":
             raise RuntimeError("pymavlink is not in MAVLink 2 mode: call flightcore.mavlink_env.configure() "
                                "before importing pymavlink")
+        from pymavlink.dialects.v20 import ardupilotmega
+
+        self._dialect = ardupilotmega   # message classes for the per-frame sends
         if self.cfg.signing_key is not None:
             self._conn.setup_signing(self.cfg.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
         else:
-            from pymavlink.dialects.v20 import ardupilotmega as dialect
-
             from flightcore.mavlink_pack import MessageDecoder
 
-            self._decoders = {int(c.id): MessageDecoder(c) for c in (dialect.MAVLink_attitude_message,
-                                                                       dialect.MAVLink_local_position_ned_message)}
+            self._decoders = {int(c.id): MessageDecoder(c) for c in (ardupilotmega.MAVLink_attitude_message,
+                                                                       ardupilotmega.MAVLink_local_position_ned_message)}
         self._reopen_at = math.inf
         log.info("MAVLink connection %s open (sysid %d compid %d%s)", self.cfg.url, self.cfg.source_system,
                  self.cfg.source_component, ", signing" if self.cfg.signing_key else "")
@@ -392,17 +394,17 @@ class OffboardClient:
 
     def send_attitude_target(self, time_boot_ms: int, q: tuple[float, float, float, float], thrust_norm: float) -> None:
         """SET_ATTITUDE_TARGET: q NED -> FRD (w, x, y, z), thrust 0..1, type_mask 7."""
-        from pymavlink.dialects.v20.ardupilotmega import MAVLink_set_attitude_target_message
-
-        self._send_fields(MAVLink_set_attitude_target_message, (
+        if self._conn is None:
+            return
+        self._send_fields(self._dialect.MAVLink_set_attitude_target_message, (
             int(time_boot_ms) & 0xFFFFFFFF, self.cfg.target_system, self.cfg.target_component,
             TYPE_MASK_ATTITUDE_THRUST, tuple(float(c) for c in q), 0.0, 0.0, 0.0, float(thrust_norm)))
 
     def send_debug_array(self, layout: wire.ArrayLayout, time_usec: int, values: dict[str, float]) -> None:
         """DEBUG_FLOAT_ARRAY packed by field name (``layout.pack``)."""
-        from pymavlink.dialects.v20.ardupilotmega import MAVLink_debug_float_array_message
-
-        self._send_fields(MAVLink_debug_float_array_message,
+        if self._conn is None:
+            return
+        self._send_fields(self._dialect.MAVLink_debug_float_array_message,
                           (int(time_usec), layout.name.encode(), layout.array_id, layout.pack(values)))
 
     def send_statustext(self, severity: int, text: str) -> None:
