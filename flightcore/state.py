@@ -53,3 +53,18 @@ class WindSample:
     gust: Vec3
     gate: float
     wind: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeThrustSetpoint:
+    """An attitude + collective-thrust command, the boundary between the outer law and the
+    autopilot (what SET_ATTITUDE_TARGET carries after the thrust mapping).
+
+    roll_rad, pitch_rad, yaw_rad : desired ZYX Euler angles of the body FRD in NED [rad];
+    thrust_n : collective thrust along -z_B [N].
+    """
+
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    thrust_n: float
