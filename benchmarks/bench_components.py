@@ -8,7 +8,8 @@ Run from the repository root:
 Times (wall clock, time.perf_counter) each of
 
 * FastRenderer.render and PyBulletRenderer.render (TinyRenderer, board only, uniform background)
-  at 320x240 (0.20 m markers, as DESIGN §6 requires there) and 640x480 (0.15 m markers), for the
+  at 320x240 (0.20 m markers, as docs/architecture.md §Design numbers requires there) and 640x480
+  (0.15 m markers), for the
   vehicle tracking the moving target at z_d = 2.5 m with a few degrees of tilt;
 * ArucoDetector on those frames (sub-pixel refinement on, --cv-threads OpenCV threads, default 1
   as in the companion): the full search with the four markers in view; detect_tracked with the
@@ -254,7 +255,8 @@ def render_section(rows, repeat: int, load: float, rates=()) -> str:
     lines += ["",
               "Reading the numbers: the fast renderer is one `cv2.warpPerspective` of a texture level "
               "picked so that a texel is about a pixel, so its cost follows the image size; "
-              "TinyRenderer's cost follows the pixels the board covers (DESIGN §6). Per camera frame "
+              "TinyRenderer's cost follows the pixels the board covers "
+              "(docs/architecture.md §Design numbers). Per camera frame "
               "the plant renders once and the companion detects once, so render + detect is the "
               "vision share of the lockstep latency. Detection: a tracked board costs the region "
               "row (one threshold window while the markers are >= 18 px wide); the full-search "

@@ -1,4 +1,4 @@
-"""Paper reproduction study (issue 5 §4): a matrix of ``skyservo run`` flights, the paper's claims
+"""Paper reproduction study (docs/reproduction.md §2): a matrix of ``skyservo run`` flights, the paper's claims
 checked on each, tables into docs/reproduction.md.
 
 Run from the repository root (children inherit the niceness):
@@ -19,11 +19,11 @@ Groups (configuration = adaptive-law reading x target motion x turbulence level 
   f_l) for proof/truth at both levels, proof/estimate and printed/truth at ``gust30``; ``--seeds``.
 * ``mean``: laws ``printed`` / ``proof``, truth, the 1 Hz mean wind alone (scale 0), ``--seeds``.
 * ``k0``: law ``printed``, truth, ``outer.x.k0 = outer.y.k0 =`` :data:`K0_PRINTED` (the paper gives
-  no k(0); reference §2.5), levels ``gust30`` and ``mean``, ``--seeds``.
+  no k(0); docs/notation.md §Adaptive-law readings), levels ``gust30`` and ``mean``, ``--seeds``.
 * ``wind``: no flights; the wind statistics of :func:`wind_calibration` (max horizontal wind speed
   over the wind window, per turbulence scale, over seeds) that justify :data:`GUST30_SCALE`.
 
-Each run goes to ``ROOT/<configuration>/<paper|sNNN>/`` (the run folder of DESIGN §5). A run whose
+Each run goes to ``ROOT/<configuration>/<paper|sNNN>/`` (docs/architecture.md §Run folder). A run whose
 ``metrics.json`` exists is skipped (resumable); a folder without it is removed and flown again.
 Per run the script adds ``extra.json`` (adaptive gains, saturation in the wind window, tilt, wind
 and drag peaks, first loss of the target) read from ``flight.tlog``. It writes ``ROOT/results.json``
@@ -64,7 +64,8 @@ TURBULENCE = {"mil": MIL_SCALE, "gust30": GUST30_SCALE}
 LEVELS = {**TURBULENCE, "mean": 0.0}
 """Every level a configuration may use; "mean" = the 1 Hz mean wind alone, no turbulence."""
 K0_PRINTED = 0.5
-"""outer.x.k0 = outer.y.k0 of the ``k0`` group (reference §2.5: 2.7 / 3.5 s decoupled settling)."""
+"""outer.x.k0 = outer.y.k0 of the ``k0`` group (2.7 / 3.5 s decoupled settling, docs/notation.md
+§Adaptive-law readings)."""
 LAWS = ("proof", "printed")
 MOTIONS = ("truth", "estimate")
 CHANNELS = ("x", "y", "z", "psi")
@@ -547,7 +548,7 @@ def _g(rec: dict, ch: str) -> str | None:
 
 
 def table_paper_seed(by_config: dict[str, list[dict]]) -> str:
-    """The paper-seed run of every configuration, the metrics of DESIGN §5."""
+    """The paper-seed run of every configuration, the metrics of docs/architecture.md §Run folder."""
     head = ["configuration", "alt conv [s]", "xy conv [s]", "FOV", "xy RMS calm/wind/after [m]",
             "yaw max wind [rad]", "T max [N]", "τ max [N m]", "τ sat", "offboard [s]", "RTF"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -4,7 +4,7 @@ From the four points of interest (POIs: the ArUco marker centres, in the order o
 ``target.marker_ids`` = front-left, front-right, rear-right, rear-left of the board) to the
 feature vector zeta = [zeta_x, zeta_y, zeta_z, zeta_psi].
 
-Frames (DESIGN §3): body FRD; the camera is the body (optical axis +z body) unless a mount
+Frames (docs/architecture.md §Frames and units): body FRD; the camera is the body (optical axis +z body) unless a mount
 rotation R_BC is given. Metric image coordinates [m on the image plane]: u along body x
 (forward) = f_l X/Z, n along body y (right) = f_l Y/Z; a pixel (col, row) is
 (cx + fx X/Z, cy + fy Y/Z). The virtual frame is the yaw-only rotation of NED at the vehicle.
@@ -17,12 +17,13 @@ Equations of the paper implemented here:
 * moments m_ij and centred moments mu_ij as sums over the POIs          :func:`image_moments`
 * Eq. (14): zeta_x = zeta_z u_g / f_l, zeta_y = zeta_z n_g / f_l, zeta_z = sqrt(eps_d / eps),
   eps = mu20 + mu02. Deviation: the paper prints "zeta_x u_g/f_l"; it must be zeta_z
-  (reference §2.2), which gives zeta_x = p_gx / z_d, zeta_y = p_gy / z_d, zeta_z = p_z / z_d.
+  (docs/notation.md §Feature identities), which gives zeta_x = p_gx / z_d, zeta_y = p_gy / z_d, zeta_z = p_z / z_d.
 * Eq. (16): zeta_psi = 1/2 atan2(2 mu11, mu20 - mu02). Deviation: the printed arctan only
   spans +-pi/4 and divides by zero at mu20 = mu02; atan2 gives the long-axis angle modulo pi,
   the marker order resolves it to the full circle, and the value is unwrapped against the
   previous one so it stays continuous (no pi or 2 pi jumps).
-* eps_d = f_l^2 (a^2 + b^2) / z_d^2 for the 4 marker centres (reference §2.8)  :func:`epsilon_desired`
+* eps_d = f_l^2 (a^2 + b^2) / z_d^2 for the 4 marker centres (docs/notation.md §Feature identities)
+                                                                        :func:`epsilon_desired`
 """
 
 from __future__ import annotations
@@ -185,7 +186,7 @@ def epsilon_desired(board_length: float, board_width: float, focal_length: float
     """eps_d = f_l^2 (a^2 + b^2) / z_d^2 [m^2] for 4 POIs at the corners of an a x b rectangle.
 
     The paper's 7.970e-7 (f_l = 3.04 mm, z_d = 2.5 m) matches a = 0.58 m, b = 0.45 m
-    (7.9685e-7, reference §2.8).
+    (7.9685e-7, docs/notation.md §Feature identities).
     """
     a, b = _positive(board_length, "board_length"), _positive(board_width, "board_width")
     f, z = _positive(focal_length, "focal_length"), _positive(z_d, "z_d")

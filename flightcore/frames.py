@@ -1,6 +1,6 @@
 """Frames and rotations: NED inertial, FRD body, Euler ZYX, scalar-first quaternions.
 
-Conventions (DESIGN §3): R = R_z(yaw) R_y(pitch) R_x(roll) maps body FRD vectors into NED;
+Conventions (docs/architecture.md §Frames and units): R = R_z(yaw) R_y(pitch) R_x(roll) maps body FRD vectors into NED;
 quaternions are Hamilton, scalar first (w, x, y, z), and describe the same rotation (the
 MAVLink "from MAV_FRAME_LOCAL_NED to MAV_FRAME_BODY_FRD" attitude). PyBullet's (x, y, z, w)
 order appears only in sim/physics.py.

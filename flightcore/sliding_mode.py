@@ -12,7 +12,7 @@ Equations of the paper implemented here, per channel (scalars, ``math`` on float
 * Eq. (28) "printed": k_dot = alpha |sigma|^(1/2) - (beta / 2) k^2
 * Eq. (49) "proof":   k_dot = alpha^(1/2) |sigma|^(1/2) - beta^(1/2) k^2
 
-The two adaptive-law readings disagree in the paper (reference §2.5); which one runs is a
+The two adaptive-law readings disagree in the paper (docs/notation.md §Adaptive-law readings); which one runs is a
 scenario key. Closing the loop: imposing e_ddot = -iota + u_a gives sigma_dot = Omega2 u_a.
 """
 

@@ -132,7 +132,7 @@ COMPANION_STATES = ("waiting", "streaming", "engaging", "tracking", "lost_keep",
 
 
 def zenoh_peer_config(listen: str | None = None, connect: str | None = None):
-    """A zenoh 1.x peer ``Config``: explicit endpoints, multicast scouting off (DESIGN §6:
+    """A zenoh 1.x peer ``Config``: explicit endpoints, multicast scouting off (docs/architecture.md §Design numbers:
     open takes ~1 ms instead of ~500 ms). zenoh is imported here, when a process needs it."""
     import json
 

@@ -1,6 +1,6 @@
 """Downward camera: pinhole model, visibility check and the two renderers of the marker board.
 
-Frames (DESIGN §3). The camera frame is OpenCV's (x right in the image, y down, z along the
+Frames (docs/architecture.md §Frames and units). The camera frame is OpenCV's (x right in the image, y down, z along the
 optical axis); mounted with R_BC = identity it coincides with the body FRD frame, so the image
 column axis is body x (forward), the row axis body y (right) and the optical axis body +z (down).
 R_BC (from ``camera.mount_rpy``, :func:`flightcore.frames.rotation_matrix`) maps camera vectors
@@ -57,7 +57,8 @@ NEAR_M = 1e-3
 #: (NDC -1 at the left edge of pixel 0), in pixels (col, row). Measured without compensation
 #: (tests/integration/test_renderers.py::test_no_systematic_pixel_offset, 12 poses at 2.5-4 m):
 #: mean detected-corner offset (+0.497, -0.505) px, i.e. TinyRenderer samples pixel i at its
-#: corner, not its centre (the (+0.5, -0.5) of DESIGN §6). :class:`PyBulletRenderer` removes it
+#: corner, not its centre (the (+0.5, -0.5) of docs/architecture.md §Design numbers).
+#: :class:`PyBulletRenderer` removes it
 #: in its projection matrix; the residual mean is (+0.006, +0.017) px.
 TINY_SHIFT_PX = (0.5, -0.5)
 

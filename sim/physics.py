@@ -6,7 +6,7 @@ wrench of the paper's model, Eq. (2)–(5), to one PyBullet body and reads the s
 * thrust −T e3 in body FRD (Eq. (3)), applied with ``LINK_FRAME`` at the base origin (= the
   centre of mass), so Bullet rotates it by the attitude of each internal step;
 * torque τ in body FRD (Eq. (5)), applied with ``LINK_FRAME`` likewise. Some Bullet versions
-  applied a base's LINK_FRAME torque in the world frame (bullet3 issue 1949); pybullet 3.2.7
+  applied a base's LINK_FRAME torque in the world frame (upstream bullet3 bug #1949); pybullet 3.2.7
   does not, and tests/integration/test_physics.py's torque steps at roll 30° / yaw 90° and
   mixed attitudes (τ/J on each body axis within 1 %) guard it for any version installed;
 * drag δ, inertial NED (Eq. (2), the R⁻¹δ term in inertial form), given by the caller, and
@@ -14,7 +14,8 @@ wrench of the paper's model, Eq. (2)–(5), to one PyBullet body and reads the s
   is NED), set once per step when it changes — a uniform field acts at the centre of mass, so
   this is m g e3 + δ there with no lever arm (the ground and the renderer's board are static).
 
-Frames and conversions (DESIGN §3): PyBullet world = NED, body axes = FRD, so PyBullet's base
+Frames and conversions (docs/architecture.md §Frames and units): PyBullet world = NED, body axes =
+FRD, so PyBullet's base
 orientation *is* the attitude quaternion (body -> NED) in (x, y, z, w) order. The order swap
 happens only in :func:`quat_from_bullet` / :func:`quat_to_bullet`; PyBullet's world-frame
 angular velocity becomes body rates only in :func:`omega_body_from_world` (and back, for

@@ -1,7 +1,7 @@
 """Newton–Euler reference model of the quadrotor, pure numpy (cross-check for the PyBullet plant).
 
 Implements the paper's rigid-body model, Eq. (1)–(5), in the inertial form of the
-reference (paper-and-physics.md §2.1):
+docs/notation.md §Rigid body and drag:
 
 * (1)+(2)+(3), inertial form [derived]:  m d'' = −T R e3 + m g e3 + δ
 * (4), quaternion form [derived]:          q' = ½ q ⊗ (0, ω_B)   (equivalent to Θ' = R2 ω of (4)/(6),

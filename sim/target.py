@@ -6,8 +6,9 @@ acceleration are the analytic derivatives; they are the paper's kappa (Eq. (10),
 into the virtual frame by the consumer) and its derivative.
 
 Board frame: origin at the board centre, x along the target heading (long side), y to the right,
-z down (NED-aligned when the heading is 0). The four points of interest of the paper (§2.8 of the
-reference: a rectangle a x b = 0.58 x 0.45 m, which gives eps_d = 7.9685e-7 at z_d = 2.5 m) are
+z down (NED-aligned when the heading is 0). The four points of interest of the paper
+(docs/notation.md §Feature identities:
+a rectangle a x b = 0.58 x 0.45 m, which gives eps_d = 7.9685e-7 at z_d = 2.5 m) are
 the marker centres, in ``marker_ids`` order: front-left (+a/2, -b/2), front-right (+a/2, +b/2),
 rear-right (-a/2, +b/2), rear-left (-a/2, -b/2). Each marker is a black-bordered ArUco square of
 side ``marker_size`` from ``dictionary``, upright when seen from above (looking along +z with x

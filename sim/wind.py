@@ -23,8 +23,8 @@ Equation index
   sampled one-sided PSD G(f) = 2T C (zI - Phi)^{-1} Q_d (z*I - Phi^T)^{-1} C^T, z = e^{j 2 pi f T}
                                                                                  (:func:`discretise`)
 
-Modelling choices (issue 2 section 3; copied to docs/reproduction.md)
---------------------------------------------------------------------
+Modelling choices (the same text as docs/reproduction.md §1 Wind)
+-----------------------------------------------------------------
 * **Airspeed V.** The frozen turbulence field is carried past the hovering vehicle by the mean
   wind, so V = max(|mu|, wind.airspeed_floor) with mu = wind.mean the nominal mean-wind vector
   (paper: (5, 5, 2) m/s, so V = 7.348 m/s; the 1 m/s floor keeps the filters defined in calm

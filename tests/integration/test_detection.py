@@ -146,7 +146,7 @@ def test_undistort_rejects_bad_shapes(pts, K, dist, match) -> None:
 
 
 def test_small_markers_are_found() -> None:
-    """DESIGN §6: a marker >= 16 px wide is found 98-100 % of the time. 0.15 m markers at 5 m
+    """docs/architecture.md §Design numbers: a marker >= 16 px wide is found 98-100 % of the time. 0.15 m markers at 5 m
     (15.9 px at 640x480), tilted and yawed views of the moving target, seeded poses."""
     rng = np.random.default_rng(2)
     renderer = FastRenderer(CAM, TP)

@@ -1,5 +1,5 @@
 """Oracles for the PyBullet rigid body (sim/physics.py): analytic motions, invariants, the
-numpy RK4 reference, frames (DESIGN §3) and ground contact."""
+numpy RK4 reference, frames (docs/architecture.md §Frames and units) and ground contact."""
 
 from __future__ import annotations
 
@@ -145,7 +145,8 @@ def test_torque_free_spin_conserves_inertial_angular_momentum(omega0):
 
 @pytest.mark.parametrize("yaw", [0.0, math.radians(90.0), math.radians(-60.0)])
 def test_frame_checks_at_any_heading(yaw):
-    """DESIGN §3: pitch −5° => ahead, roll +5° => right, thrust above hover => z decreases."""
+    """docs/architecture.md §Frames and units: pitch −5° => ahead, roll +5° => right, thrust above
+    hover => z decreases."""
     n = 200
     t = n * DT
     a = G * math.sin(math.radians(5.0))

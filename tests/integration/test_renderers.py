@@ -1,7 +1,7 @@
 """Both camera renderers against the pinhole model, each other, and the paper's eps_d.
 
 Oracles: the analytic projection of the marker corners (sim.camera.project_points), the
-paper's eps_d = 7.97e-7 (reference §2.8: f^2 (a^2 + b^2) / z_d^2 = 7.9685e-7 with a x b =
+paper's eps_d = 7.97e-7 (docs/notation.md §Feature identities: f^2 (a^2 + b^2) / z_d^2 = 7.9685e-7 with a x b =
 0.58 x 0.45 m at z_d = 2.5 m), and PyBullet's own ray test for the visual-only board.
 """
 
@@ -81,7 +81,7 @@ def _detected(renderer, detector, pos, quat, target=TGT) -> np.ndarray:
 #   level_2.5m 0.18 / 0.49, level_4m_offset 0.18 / 0.53, tilted_yawed_2.5m 0.34 / 0.82,
 #   tilted_yawed_4m 0.30 / 1.06 (fast: with the detector's converged refinement; TinyRenderer samples the texture and the board edges at pixel
 #   centres without anti-aliasing, so its corners carry up to ~0.5 px of quantisation each way).
-#   Limits from issue 2: 1 px (fast), 2 px (pybullet).
+#   Limits (docs/architecture.md §Design numbers): 1 px (fast), 2 px (pybullet).
 LIMIT_PX = {"fast": 1.0, "pybullet": 2.0}
 
 
@@ -96,7 +96,8 @@ def test_detected_corners_match_the_pinhole_projection(renderers, detector, kind
 @pytest.mark.parametrize("kind", ["fast", "pybullet"])
 def test_no_systematic_pixel_offset(renderers, detector, kind) -> None:
     """Mean corner offset over 12 poses at random sub-pixel positions: TinyRenderer's (+0.5, -0.5)
-    px shift (DESIGN §6) is compensated in the projection matrix, the fast renderer has none."""
+    px shift (docs/architecture.md §Design numbers) is compensated in the projection matrix, the fast
+    renderer has none."""
     rng = np.random.default_rng(3)
     errs = []
     for _ in range(12):
@@ -115,7 +116,8 @@ def test_renderers_agree_with_each_other(renderers, detector, name) -> None:
     pos, quat = _pose(name)
     a = _detected(renderers["fast"], detector, pos, quat)
     b = _detected(renderers["pybullet"], detector, pos, quat)
-    # Issue 2: < 1.5 px at 640x480. Measured max 0.45 / 0.52 / 0.50 / 0.83 px (pose order above).
+    # Limit (docs/architecture.md §Design numbers): < 1.5 px at 640x480.
+    # Measured max 0.45 / 0.52 / 0.50 / 0.83 px (pose order above).
     assert np.abs(a - b).max() < 1.5
 
 
@@ -143,7 +145,8 @@ def test_eps_from_detected_centres_matches_paper(renderers, detector, kind) -> N
 
 
 def test_small_image_with_larger_markers(detector) -> None:
-    """320x240 needs 0.20 m markers (DESIGN §6): 21 px wide at 2.5 m, corners within the limits."""
+    """320x240 needs 0.20 m markers (docs/architecture.md §Design numbers): 21 px wide at 2.5 m,
+    corners within the limits."""
     cam = dataclasses.replace(CAM, resolution=(320, 240))
     tp = dataclasses.replace(TP, marker_size=0.20)
     pos, quat = _pose("tilted_yawed_2.5m")

@@ -105,7 +105,7 @@ def test_gyroscopic_term_cancels_the_physical_coupling(sc: Scenario) -> None:
 
 
 def test_feed_forward_enters_with_positive_sign(sc: Scenario) -> None:
-    # Eq. (38)-(40) print -phi_dd_d; the corrected law has +J phi_dd_d (reference §2.4).
+    # Eq. (38)-(40) print -phi_dd_d; the corrected law has +J phi_dd_d (docs/notation.md §Corrected inner law).
     tau, *_ = attitude_torque((0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 0), (0.1, -0.2, 0.3),
                               (0.0, 0.0, 0.0), sc.inner, sc.vehicle, 0.01)
     J = sc.vehicle.inertia
@@ -161,7 +161,7 @@ def test_command_filter_off_uses_raw_target_and_zero_derivatives(sc: Scenario) -
     assert out.desired == (0.05, 0.0, 0.0)
     assert out.desired_dot == out.desired_ddot == (0.0, 0.0, 0.0)
     assert nxt.roll == FilterState(0.05, 0.0)
-    # Unfiltered 0.05 rad step: gentle start, well inside the limit (reference §4).
+    # Unfiltered 0.05 rad step: gentle start, well inside the limit (docs/notation.md §Vehicle limits).
     assert abs(out.torque_B[0]) < 0.01
 
 
@@ -210,7 +210,7 @@ def _decoupled_step(sc: Scenario, law: str, axis: int, step: float = 0.05, T: fl
 
 
 def test_decoupled_roll_step_matches_reference_section_4(sc: Scenario) -> None:
-    # Reference §4 [derived]: a 0.05 rad roll step under law (A) needs a peak of 0.0077 N m and
+    # docs/notation.md §Vehicle limits: a 0.05 rad roll step under law (A) needs a peak of 0.0077 N m and
     # settles in about 1.7 s (2 % band). Measured here: 0.00768 N m, 1.67 s.
     peak, settle, final = _decoupled_step(sc, "printed", 0)
     assert peak == pytest.approx(0.0077, abs=0.0004)

@@ -1,4 +1,4 @@
-"""Lockstep decisions (DESIGN §4) and wall-clock pacing, as pure functions."""
+"""Lockstep decisions (docs/architecture.md §Time model) and wall-clock pacing, as pure functions."""
 
 from __future__ import annotations
 

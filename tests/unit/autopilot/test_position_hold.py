@@ -22,7 +22,7 @@ def _state(pos=(0.0, 0.0, -4.0), vel=(0.0, 0.0, 0.0), euler=(0.0, 0.0, 0.0)) -> 
 
 
 def _accel_of(tgt) -> np.ndarray:
-    """m d'' = -T R e3 + m g e3 (reference §2.1) for the target attitude and thrust."""
+    """m d'' = -T R e3 + m g e3 (docs/notation.md §Rigid body and drag) for the target attitude and thrust."""
     R = rotation_matrix(tgt.roll, tgt.pitch, tgt.yaw)
     return (-tgt.thrust * R[:, 2] + np.array([0.0, 0.0, MG])) / VEH.mass
 

@@ -108,7 +108,7 @@ def test_paper_initial_condition():
 
 
 def test_eq14_zeta_is_virtual_position_over_z_d_for_any_tilt_and_yaw(rng):
-    # identity of reference §2.2: zeta_q = R_psi^T (p_g - d) / z_d for a level target
+    # identity of docs/notation.md §Feature identities: zeta_q = R_psi^T (p_g - d) / z_d for a level target
     for _ in range(20):
         centre = np.array([*rng.uniform(-1, 1, 2), 0.0])
         d = np.array([*rng.uniform(-1, 1, 2), -rng.uniform(1.5, 5.0)])

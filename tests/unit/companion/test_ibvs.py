@@ -245,7 +245,7 @@ def settle_time(channel: int, e0: float, law: str, seconds: float = 45.0) -> tup
 
 
 @pytest.mark.parametrize("channel,e0,law,lo,hi", [
-    (2, -0.6, "proof", 3.5, 4.5),     # reference §2.5: 3.9 s
+    (2, -0.6, "proof", 3.5, 4.5),     # docs/notation.md §Adaptive-law readings: 3.9 s
     (2, -0.6, "printed", 3.9, 4.9),   # 4.3 s
     (0, 0.04, "proof", 6.0, 8.0),     # 6.9 s
     (1, -0.12, "proof", 6.0, 7.5),    # 6.6 s
@@ -259,7 +259,7 @@ def test_decoupled_channel_settles_as_in_the_reference(channel, e0, law, lo, hi)
 
 
 def test_decoupled_x_channel_is_slow_with_the_printed_law():
-    # reference §2.5: > 40 s for e_x(0) = 0.04 with the literal Eq. (28)
+    # docs/notation.md §Adaptive-law readings: > 40 s for e_x(0) = 0.04 with the literal Eq. (28)
     t_settle, _ = settle_time(0, 0.04, "printed", seconds=40.0)
     assert t_settle >= 39.0
 

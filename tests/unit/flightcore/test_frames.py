@@ -12,7 +12,7 @@ from flightcore.errors import FrameError
 
 
 def test_golden_quaternion_roll2_pitchm3_yaw90():
-    # MAVSDK's Attitude(2, -3, 90) went on the wire as this q (mavlink-and-peers §4.1).
+    # MAVSDK's Attitude(2, -3, 90) went on the wire as this q (docs/wire.md §13.4).
     q = frames.quat_from_euler(math.radians(2), math.radians(-3), math.radians(90))
     np.testing.assert_allclose(q, [0.7064, 0.0308, -0.0062, 0.7071], atol=6e-5)
 

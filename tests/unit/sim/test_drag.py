@@ -1,4 +1,5 @@
-"""Drag, Eq. (7): value against the reference table, sign, Galilean invariance, vector form."""
+"""Drag, Eq. (7): value against the table in docs/notation.md §Rigid body and drag, sign, Galilean
+invariance, vector form."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from sim.wind import drag_force, drag_force_array
 RHO = 1.2
 PAPER = VehicleParams()
 
-# Reference section 5: relative wind [m/s] -> F_x = F_y [N], F_z [N] (rounded as printed there).
+# docs/notation.md §Rigid body and drag: relative wind [m/s] -> F_x = F_y [N], F_z [N] (rounded as printed there).
 DRAG_TABLE = [(1, 0.018, 0.06), (2, 0.072, 0.24), (3, 0.162, 0.54), (5, 0.450, 1.50),
               (6, 0.648, 2.16), (8, 1.152, 3.84), (10, 1.80, 6.0), (14, 3.53, 11.8)]
 

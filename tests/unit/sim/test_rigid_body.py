@@ -103,7 +103,8 @@ def test_rk4_converges_at_fourth_order():
 
 @pytest.mark.parametrize("yaw", [0.0, math.radians(90.0), math.radians(-60.0)])
 def test_frame_checks_at_any_heading(yaw):
-    """DESIGN §3: pitch −5° => ahead, roll +5° => right, thrust above hover => up (z decreases)."""
+    """docs/architecture.md §Frames and units: pitch −5° => ahead, roll +5° => right, thrust above
+    hover => up (z decreases)."""
     t = 0.5
     n = round(t / DT)
     a = G * math.sin(math.radians(5.0))  # horizontal acceleration at T = m g

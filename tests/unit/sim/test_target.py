@@ -58,7 +58,7 @@ def test_marker_centres_form_the_a_by_b_rectangle() -> None:
     x, y = c[:, 0], c[:, 1]
     area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
     assert area == pytest.approx(0.58 * 0.45)
-    # eps = f^2 (a^2 + b^2) / z^2 with the moment sums (reference §2.8): 7.9685e-7 at 2.5 m.
+    # eps = f^2 (a^2 + b^2) / z^2 with the moment sums (docs/notation.md §Feature identities): 7.9685e-7 at 2.5 m.
     f, z = 0.00304, 2.5
     u, n = f * x / z, f * y / z
     eps = float(np.sum((u - u.mean()) ** 2) + np.sum((n - n.mean()) ** 2))

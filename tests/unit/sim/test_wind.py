@@ -23,7 +23,7 @@ from sim.wind import (
     von_karman_tf,
 )
 
-VK_RATIO = {"u": 0.9687, "v": 0.9623, "w": 0.9623}  # reference section 1.5: var / sigma^2
+VK_RATIO = {"u": 0.9687, "v": 0.9623, "w": 0.9623}  # var / sigma^2: docs/reproduction.md §1 Wind
 AXES = ("u", "v", "w")
 V_PAPER = math.sqrt(5.0**2 + 5.0**2 + 2.0**2)
 
@@ -40,7 +40,7 @@ def _params(**kw) -> WindParams:
 
 
 # --------------------------------------------------------------------------------------------
-# MIL-HDBK-1797 parameters (reference section 1.2 table)
+# MIL-HDBK-1797 parameters (docs/reproduction.md §1 Wind, MIL low-altitude table)
 
 
 @pytest.mark.parametrize("h, floor, expected", [
@@ -79,7 +79,8 @@ def test_exact_von_karman_psd_integrates_to_sigma_squared(axis):
     assert area == pytest.approx(sigma**2, rel=2e-3)
 
 
-# reference section 1.3: |H|^2 / Phi_exact at x = omega tau (tau = L_u/V for u, 2 L/V for v, w)
+# docs/reproduction.md §1 Wind, rational-fit table: |H|^2 / Phi_exact at x = omega tau
+# (tau = L_u/V for u, 2 L/V for v, w)
 FIT_TABLE = {"u": (1.000, 1.001, 1.008, 1.007, 0.972, 1.018, 0.798, 0.554),
              "v": (1.000, 1.003, 1.009, 1.006, 0.980, 0.974, 0.886, 0.637)}
 FIT_X = (0.01, 0.1, 0.32, 1.0, 3.2, 10.0, 31.6, 100.0)
@@ -97,7 +98,7 @@ def test_rational_von_karman_against_exact_spectrum(axis, V):
         h2 = np.abs(np.polyval(num, 1j * omega) / np.polyval(den, 1j * omega)) ** 2
         return h2 / von_karman_psd(axis, 2.944, L, V, omega)
 
-    # the reference's table, every point (1.5e-3: its 3-digit rounding), so within 3 % for x <= 10
+    # the rational-fit table, every point (1.5e-3: its 3-digit rounding), so within 3 % for x <= 10
     table = FIT_TABLE["u" if axis == "u" else "v"]
     np.testing.assert_allclose(ratio(FIT_X), table, atol=1.5e-3)
     assert np.all(np.abs(ratio([x for x in FIT_X if x <= 10.0]) - 1.0) < 0.03)
