@@ -20,7 +20,3 @@ class LinkTimeout(TimeoutError):
 
 class CameraError(RuntimeError):
     """A camera source could not be opened or stopped delivering frames."""
-
-
-class VehicleCrash(RuntimeError):
-    """The simulated vehicle hit the ground too hard or tilted past the crash limit."""

@@ -102,14 +102,6 @@ def matrix_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(float(v) for v in q)  # type: ignore[return-value]
 
 
-def quat_norm_error(q: tuple[float, ...] | np.ndarray) -> float:
-    """|1 - |q||, inf for non-finite input."""
-    vals = [float(v) for v in q]
-    if not all(math.isfinite(v) for v in vals):
-        return math.inf
-    return abs(1.0 - math.sqrt(sum(v * v for v in vals)))
-
-
 def euler_rates_matrix(roll: float, pitch: float) -> np.ndarray:
     """R2 of Eq. (6): Euler-angle rates = R2 @ body rates omega_B, (3, 3)."""
     sr, cr = math.sin(roll), math.cos(roll)
@@ -122,9 +114,3 @@ def euler_rates(roll: float, pitch: float, p: float, q: float, r: float) -> tupl
     sr, cr = math.sin(roll), math.cos(roll)
     cp, tp = math.cos(pitch), math.tan(pitch)
     return (p + sr * tp * q + cr * tp * r, cr * q - sr * r, (sr * q + cr * r) / cp)
-
-
-def yaw_rotation_T(yaw: float, v: tuple[float, float, float] | np.ndarray) -> tuple[float, float, float]:
-    """R_z(yaw)^T v: an NED vector expressed in the virtual (yaw-only) frame, Eq. (9)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return (c * v[0] + s * v[1], -s * v[0] + c * v[1], float(v[2]))

@@ -254,8 +254,8 @@ def unpack_frame(payload) -> tuple[FrameHeader, np.ndarray]:
     return FrameHeader(seq, stamp, w, h, enc, fx, fy, cx, cy), img
 
 
-# Target truth (paper Assumption 3, SITL only): stamp_us then 11 doubles.
-TARGET_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "yaw", "yaw_rate")
+# Target truth (paper Assumption 3, SITL only): stamp_us then 11 doubles, x y z [m], vx vy vz [m/s],
+# ax ay az [m/s^2] (NED), yaw [rad], yaw_rate [rad/s] (docs/wire.md §10.2).
 _TARGET = struct.Struct("<q11d")
 
 

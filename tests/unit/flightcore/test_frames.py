@@ -60,5 +60,3 @@ def test_wrap_angle():
 def test_bad_quaternion_is_frame_error():
     with pytest.raises(FrameError):
         frames.euler_from_quat((math.nan, 0, 0, 0))
-    assert frames.quat_norm_error((1, 0, 0, 0)) == 0.0
-    assert frames.quat_norm_error((math.inf, 0, 0, 0)) == math.inf
