@@ -7,18 +7,20 @@ service names mapped to 127.0.0.1 and the fixed container ports replaced by free
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import shlex
 import shutil
 import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
-
-yaml = pytest.importorskip("yaml")
+import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -43,9 +45,124 @@ def test_compose_shape():
     assert "companion:14540" in plant_env["COMPANION_URL"]
     assert "plant:7447" in services["companion"]["environment"]["ZENOH_CONNECT"]
     assert "--wait-for-companion" in services["plant"]["command"][0]
-    dockerfile = (ROOT / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.11\.\d+-slim", dockerfile, re.M), "pinned slim Python 3.11 base"
-    assert "pip install -e '.[dev]'" in dockerfile, "installed the same way as make venv"
+
+
+# --------------------------------------------------------------------------------------------
+# The image, without a Docker engine: the Dockerfile parsed into instructions, the image's
+# /opt/skyservo tree rebuilt from its COPY instructions, and the entry point run from that tree.
+
+
+def dockerfile_instructions(text: str) -> list[tuple[str, str]]:
+    """(INSTRUCTION, arguments) in order: comments dropped, backslash continuations joined."""
+    out, buf = [], ""
+    for raw in text.splitlines():
+        line = raw.strip()
+        if not buf and (not line or line.startswith("#")):
+            continue
+        if line.startswith("#"):  # a comment inside a continued instruction
+            continue
+        if line.endswith("\\"):
+            buf += line[:-1].rstrip() + " "
+            continue
+        buf += line
+        if buf:
+            word, _, rest = buf.partition(" ")
+            out.append((word.upper(), rest.strip()))
+        buf = ""
+    assert not buf, f"Dockerfile ends inside a continued instruction: {buf!r}"
+    return out
+
+
+def _pip_install_args(command: str) -> list[str]:
+    """The targets of the first ``pip install`` in a shell command, option flags like --quiet dropped."""
+    words = shlex.split(command, comments=True)
+    i = next(i for i in range(len(words) - 1) if words[i] == "pip" and words[i + 1] == "install")
+    args = []
+    for w in words[i + 2:]:
+        if w in ("&&", ";", "|"):
+            break
+        if w.startswith("--"):
+            continue
+        args.append(w)
+    return args
+
+
+def test_dockerfile_instruction_parser():
+    text = "# c\nFROM a:1\n\nRUN x \\\n  # inner\n  && y\nENV A=1 \\\n    B=2\n"
+    assert dockerfile_instructions(text) == [("FROM", "a:1"), ("RUN", "x && y"), ("ENV", "A=1 B=2")]
+    assert _pip_install_args("python -m pip install --quiet -e '.[dev]' && echo") == ["-e", ".[dev]"]
+
+
+def test_dockerfile_installs_as_make_venv_on_a_pinned_base():
+    ins = dockerfile_instructions((ROOT / "Dockerfile").read_text())
+    froms = [a for i, a in ins if i == "FROM"]
+    assert len(froms) == 1 and re.fullmatch(r"python:3\.11\.\d+-slim(-\w+)?", froms[0]), froms
+    runs = [(k, a) for k, (i, a) in enumerate(ins) if i == "RUN" and "pip install" in a]
+    assert len(runs) == 1, runs
+    (install_at, install), = runs
+    make = (ROOT / "Makefile").read_text()
+    venv_recipe = make[make.index("$(STAMP): pyproject.toml"):].split("\n\n", 1)[0]
+    make_install = next(line for line in venv_recipe.splitlines() if "pip install" in line and "-e" in line)
+    assert _pip_install_args(install) == _pip_install_args(make_install), (install, make_install)
+    # the install comes after every COPY (the tree it installs is complete)
+    assert max(k for k, (i, _) in enumerate(ins) if i == "COPY") < install_at
+    entry = json.loads(next(a for i, a in ins if i == "ENTRYPOINT"))
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert entry[0] in scripts, f"ENTRYPOINT {entry} is not a console script of pyproject.toml"
+
+
+def _image_tree(dest: Path) -> Path:
+    """/opt/skyservo as the Dockerfile's COPY instructions fill it (sources relative to the repo)."""
+    ins = dockerfile_instructions((ROOT / "Dockerfile").read_text())
+    workdir = Path(next(a for i, a in ins if i == "WORKDIR"))
+    root = dest / workdir.relative_to("/")
+    root.mkdir(parents=True)
+    for i, args in ins:
+        if i != "COPY":
+            continue
+        *srcs, target = shlex.split(args)
+        assert not any(s.startswith("--") for s in srcs), f"COPY flags not modelled: {args}"
+        to = root / target
+        for src in srcs:
+            path = ROOT / src
+            assert path.exists(), f"COPY {src}: not in the repository"
+            if path.is_dir():
+                shutil.copytree(path, to, ignore=shutil.ignore_patterns("__pycache__"))
+            else:
+                to.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(path, to / path.name)
+    return root
+
+
+def test_image_tree_holds_every_package_and_runs_the_entry_point(tmp_path):
+    root = _image_tree(tmp_path / "image")
+    project = tomllib.loads((root / "pyproject.toml").read_text())  # copied, as pip needs it
+    assert (root / project["project"]["readme"]).is_file()
+    include = project["tool"]["setuptools"]["packages"]["find"]["include"]
+    # Every package the repository's setuptools configuration finds is in the image.
+    import setuptools
+
+    assert set(setuptools.find_packages(ROOT, include=include)) == set(setuptools.find_packages(root, include=include))
+    # The editable install puts the source root on the path; the console script's target, the
+    # two roles' parsers and the default scenario must then work from the copied tree alone.
+    module, _, func = project["project"]["scripts"]["skyservo"].partition(":")
+    code = (
+        "import sys, importlib\n"
+        f"main = getattr(importlib.import_module({module!r}), {func!r})\n"
+        "for role in ('plant', 'companion'):\n"
+        "    sys.argv = ['skyservo', role, '--help']\n"
+        "    try:\n        main()\n    except SystemExit as e:\n        assert e.code in (0, None), e.code\n"
+        "from flightcore.config import load_scenario, SCENARIO_DIR\n"
+        "import skyservo\n"
+        "print(skyservo.__file__)\nprint(SCENARIO_DIR)\nprint(load_scenario('paper').name)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    pkg_file, scenario_dir, name = r.stdout.strip().splitlines()[-3:]
+    assert Path(pkg_file).is_relative_to(root), f"imported {pkg_file}, not the image's tree"
+    assert Path(scenario_dir).is_relative_to(root) and name == "paper"
 
 
 _VAR = re.compile(r"\$\{(\w+):-([^}]*)\}")

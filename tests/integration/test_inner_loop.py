@@ -23,8 +23,7 @@ from autopilot.attitude_control import AttitudeTarget, attitude_control, initial
 from autopilot.position_hold import hold_position, land, level_hold_altitude
 from flightcore.config import InitialState, Scenario
 from flightcore.frames import quat_from_euler, wrap_angle
-
-physics = pytest.importorskip("sim.physics")
+from sim import physics
 
 pytestmark = pytest.mark.integration
 

@@ -10,10 +10,7 @@ import pytest
 
 from flightcore.config import InitialState, Scenario, replace
 from flightcore.errors import CameraError
-
-pytest.importorskip("sim.wind")
-pytest.importorskip("sim.target")
-from sim.plant import Plant  # noqa: E402
+from sim.plant import Plant
 
 pytestmark = pytest.mark.integration
 
@@ -198,7 +195,6 @@ def test_no_camera_when_renderer_is_none():
 
 @pytest.mark.parametrize("kind", ["fast", "pybullet"])
 def test_render_sees_the_board_from_the_start_position(kind):
-    pytest.importorskip("sim.camera")
     s = replace(scenario(), camera=replace(Scenario().camera, resolution=(320, 240)))
     with Plant(s, renderer=kind) as plant:
         img = plant.render()

@@ -11,6 +11,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pybullet as pb
 import pytest
 
 from companion.detection import ArucoDetector
@@ -19,8 +20,6 @@ from flightcore.frames import quat_from_euler
 from sim.camera import (FastRenderer, PyBulletRenderer, intrinsics, make_renderer,
                         mount_rotation, project_points)
 from sim.target import marker_corners_world, target_state
-
-pb = pytest.importorskip("pybullet")
 
 pytestmark = pytest.mark.integration
 

@@ -14,6 +14,7 @@ from autopilot.command_filter import FilterState
 from flightcore.config import Scenario
 from flightcore.frames import euler_rates, quat_from_euler
 from flightcore.state import VehicleState
+from sim import rigid_body as rb
 
 HOVER = 2.0 * 9.81
 
@@ -85,7 +86,6 @@ def test_gyroscopic_term_cancels_the_physical_coupling(sc: Scenario) -> None:
     -(Jyy - Jzz) q r etc. is exactly omega x J omega; the printed (35)-(37) sign would double
     the coupling instead of cancelling it.
     """
-    rb = pytest.importorskip("sim.rigid_body")
     veh = sc.vehicle
     omega = (0.4, -0.3, 0.5)
     euler = (0.0, 0.0, 0.3)
