@@ -102,7 +102,7 @@ def test_attitude_step_converges_with_right_sign_within_torque_limit(yaw0, axis,
 
 
 def test_peak_torque_of_a_raw_roll_step_matches_reference_section_4() -> None:
-    # Reference §4: a decoupled 0.05 rad roll step needs ~0.008 N m (0.0077 N m under law (A)).
+    # docs/notation.md §Vehicle limits: a decoupled 0.05 rad roll step needs ~0.008 N m (0.0077 N m under law (A)).
     inner = dataclasses.replace(SC.inner, command_filter=False, adaptive_law="printed")
     hist, _ = fly(InitialState(position=(0.0, 0.0, -4.0)), lambda st: AttitudeTarget(0.05, 0.0, 0.0, HOVER),
                   3.0, inner)
