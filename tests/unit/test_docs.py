@@ -144,6 +144,9 @@ def _fmt(v) -> str:
     return str(v).lower() if isinstance(v, bool) else str(v)
 
 
+TOP_LEVEL_DOC = {"name": "scenario name, written into the logs", "duration": "simulated flight time"}
+
+
 def scenario_key_tables() -> str:
     rows: dict[str, list[str]] = {}
     for key, f in scenario_keys():
@@ -158,7 +161,7 @@ def scenario_key_tables() -> str:
                   f"{_fmt(m.get('hi')) if m.get('hi') is not None else '∞'}]"
         else:
             rng = ""
-        doc = (m.get("doc") or "").replace("|", "\\|")
+        doc = (m.get("doc") or TOP_LEVEL_DOC.get(key, "")).replace("|", "\\|")
         rows.setdefault(section, []).append(
             f"| `{key}` | {_fmt(default)} | {m.get('unit') or ''} | {rng} | {doc} |")
     parts = []
