@@ -132,7 +132,7 @@ COMPANION_STATES = ("waiting", "streaming", "engaging", "tracking", "lost_keep",
 
 
 def zenoh_peer_config(listen: str | None = None, connect: str | None = None):
-    """A zenoh 1.x peer ``Config``: explicit endpoints, multicast scouting off (DESIGN §6:
+    """A zenoh 1.x peer ``Config``: explicit endpoints, multicast scouting off (docs/architecture.md §Design numbers:
     open takes ~1 ms instead of ~500 ms). zenoh is imported here, when a process needs it."""
     import json
 
@@ -254,8 +254,8 @@ def unpack_frame(payload) -> tuple[FrameHeader, np.ndarray]:
     return FrameHeader(seq, stamp, w, h, enc, fx, fy, cx, cy), img
 
 
-# Target truth (paper Assumption 3, SITL only): stamp_us then 11 doubles.
-TARGET_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "yaw", "yaw_rate")
+# Target truth (paper Assumption 3, SITL only): stamp_us then 11 doubles, x y z [m], vx vy vz [m/s],
+# ax ay az [m/s^2] (NED), yaw [rad], yaw_rate [rad/s] (docs/wire.md §10.2).
 _TARGET = struct.Struct("<q11d")
 
 
