@@ -23,6 +23,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "wind": ("sim.wind_cli", "export the wind disturbance for a vehicle holding still (CSV)"),
     "inspect": ("skyservo.inspect", "summarise a MAVLink log (tlog): modes, events, rates, metrics"),
     "report": ("skyservo.report", "the paper's figures from one or more tlogs (PNG + index.html)"),
+    "export": ("skyservo.export", "a tlog as MCAP (Foxglove) or CSV tables (PlotJuggler), named fields and units"),
+    "video": ("skyservo.video", "the onboard camera of a run re-rendered with its detections and a HUD (MP4)"),
 }
 
 
