@@ -8,6 +8,19 @@ errors, 4e adaptive gains; Fig. 5a torques, 5b roll and pitch (desired and actua
 5d yaw of target and vehicle and the yaw error. Several logs overlay with a legend; the wind
 window is shaded on simulation-time plots.
 
+Readability: every time plot marks the events of :mod:`skyservo.events` (offboard engaged /
+left, target lost / found from the truth's marker visibility, failsafes, crash) as vertical lines
+(gid ``event:<run>:<kind>:<t>``, one legend entry per kind); Fig. 5a and 5c draw the scenario's
+limits (``vehicle.torque_max``, ``vehicle.thrust_max``; gid ``limit:...``) when the run's scenario
+is known; Fig. 4b is in millimetres on the image plane; a legend appears only with two or more
+entries; overlaid runs get decreasing line widths with the first run underneath (run 1 wide
+and translucent, run 2 narrower on top), so none hides another. ``index.html`` explains each
+metric in words, lists the events, and names the logs by paths relative to itself.
+
+Output folder: the report writes ``.report-manifest.json`` listing the files it wrote; the next
+report into the same folder first removes exactly those files (stale figures do not survive, and
+nothing else in the folder is touched).
+
 Each ``fig_*`` function is pure data in, figure out: it takes a list of :class:`RunData`
 (extracted series) and returns ``(Figure | None, skipped)`` where ``skipped`` lists what the
 logs did not allow. Every line carries a gid ``"<run label>:<series>"`` so its data can be
@@ -19,7 +32,9 @@ from __future__ import annotations
 
 import argparse
 import html
+import json
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -28,9 +43,13 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from flightcore.config import Scenario
+from skyservo.events import PLOTTED, Event, EventKind, flight_events, statustexts
 from skyservo.metrics import METRIC_KEYS, NESTED, Windows, compute_metrics, resolve_windows
-from skyservo.series import LogSeries, Table, extract_series
+from skyservo.series import LogSeries, SeriesCollector, Table
 from skyservo.tlog import TlogReader, stderr_progress
+
+MANIFEST = ".report-manifest.json"
 
 _TIME_LABEL = {"sim": "t [s] (simulation time)", "boot": "t [s] (time since boot)"}
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
@@ -39,11 +58,14 @@ _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:
 
 @dataclass(frozen=True)
 class RunData:
-    """One log's extracted series, its label, and the wind window (None: do not shade)."""
+    """One log's extracted series, its label, the wind window (None: do not shade), its events
+    (:func:`skyservo.events.flight_events`) and its scenario (None: unknown, no limit lines)."""
 
     label: str
     series: LogSeries
     windows: Windows | None = None
+    events: tuple[Event, ...] = ()
+    scenario: Scenario | None = None
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -69,6 +91,65 @@ def _break_jumps(x: np.ndarray, y: np.ndarray, jump: float = math.pi) -> tuple[n
 
 def _color(i: int) -> str:
     return _COLORS[i % len(_COLORS)]
+
+
+_WIDTHS = (2.4, 1.3, 0.9, 0.7)
+
+
+def _style(i: int, n: int) -> dict:
+    """Line style of run i of n: its colour; with several runs the first is drawn wide and
+    translucent underneath and each later one narrower on top, so an overlaid run stays visible."""
+    if n <= 1:
+        return {"color": _color(i), "linewidth": 1.4}
+    return {"color": _color(i), "linewidth": _WIDTHS[min(i, len(_WIDTHS) - 1)], "alpha": 0.6 if i == 0 else 0.95,
+            "zorder": 2 + i}
+
+
+# event kind -> (colour, line style) of its marker line
+_EVENT_STYLE = {
+    EventKind.OFFBOARD_ENGAGED: ("tab:green", "-."),
+    EventKind.OFFBOARD_LEFT: ("0.35", "-."),
+    EventKind.TARGET_LOST: ("tab:red", ":"),
+    EventKind.TARGET_FOUND: ("tab:cyan", ":"),
+    EventKind.FAILSAFE: ("darkorange", "--"),
+    EventKind.CRASH: ("black", "-"),
+}
+
+
+def _event_x(r: RunData, ev: Event) -> float | None:
+    """Where an event sits on r's time axis: simulation time with truth, else time since boot
+    (record time mapped through the vehicle's ATTITUDE samples)."""
+    s = r.series
+    if s.truth is not None:
+        return ev.t_sim
+    tab = s.attitude or s.local_position
+    if tab is None or tab.wall is None or not len(tab):
+        return None
+    return float(np.interp(ev.wall_s, tab.wall, tab.t))
+
+
+def _mark_events(axes: Sequence, runs: Sequence[RunData]) -> None:
+    """Vertical lines for the plotted events of every run, on each axis whose data span holds
+    them; one legend label per kind (on the first axis)."""
+    labelled: set[EventKind] = set()
+    for ax_i, ax in enumerate(axes):
+        span = _data_span(ax)
+        if span is None:
+            continue
+        for r in runs:
+            for ev in r.events:
+                if ev.kind not in PLOTTED:
+                    continue
+                x = _event_x(r, ev)
+                if x is None or not span[0] <= x <= span[1]:
+                    continue
+                colour, ls = _EVENT_STYLE[ev.kind]
+                label = None
+                if ax_i == 0 and ev.kind not in labelled:
+                    label = ev.kind.value
+                    labelled.add(ev.kind)
+                line = ax.axvline(x, color=colour, linestyle=ls, linewidth=0.9, alpha=0.8, zorder=1, label=label)
+                line.set_gid(f"event:{r.label}:{ev.kind.name}:{x:.3f}")
 
 
 def _new(rows: int, title: str, cols: int = 1, height: float = 2.2) -> tuple[Figure, list]:
@@ -117,10 +198,16 @@ def _shade(axes: Sequence, runs: Sequence[RunData], shaded_runs: Sequence[RunDat
             patch.set_gid(f"wind:{lo}:{hi}")
 
 
+def _legend(ax, **kw) -> None:
+    """A legend only when it has two or more entries (a one-entry legend says nothing)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if len(labels) >= 2:
+        ax.legend(handles, labels, fontsize="small", **{"loc": "best", **kw})
+
+
 def _finish(fig: Figure, axes: Sequence, xlabel: str | None) -> Figure:
     for ax in axes:
-        if ax.get_lines():
-            ax.legend(fontsize="small", loc="best")
+        _legend(ax)
         ax.grid(True, alpha=0.3)
     if xlabel:
         axes[-1].set_xlabel(xlabel)
@@ -149,17 +236,19 @@ def _columns_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str,
         for i, r in enumerate(runs):
             if r in have:
                 tab = getattr(r.series, table)
-                _plot(ax, tab.t, tab[col], f"{r.label}:{col}", r.label, color=_color(i))
+                _plot(ax, tab.t, tab[col], f"{r.label}:{col}", r.label, **_style(i, len(runs)))
         ax.set_ylabel(ylabel)
     _shade(axes, runs, have)
-    return _finish(fig, axes, xlabel), skipped
+    _mark_events(axes, have)
+    return fig, skipped
 
 
 def _truth_time_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str, str]],
                      what: str) -> tuple[Figure | None, list[str]]:
     """One subplot per truth column (name, y label); runs without every column are skipped."""
-    return _columns_plot(runs, title, cols, what, table="truth", need=all, missing="needs simulation truth",
-                         xlabel=_TIME_LABEL["sim"])
+    fig, skipped = _columns_plot(runs, title, cols, what, table="truth", need=all, missing="needs simulation truth",
+                                 xlabel=_TIME_LABEL["sim"])
+    return (_finish(fig, fig.axes, _TIME_LABEL["sim"]) if fig is not None else None), skipped
 
 
 def fig_drag(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
@@ -171,9 +260,20 @@ def fig_drag(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
 
 def fig_torques(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
     """Fig. 5a: applied torques about body x, y, z [N m]."""
-    return _truth_time_plot(runs, "Fig. 5a: applied torques (body FRD)",
-                            (("torque_x", "τ_x (roll) [N m]"), ("torque_y", "τ_y (pitch) [N m]"),
-                             ("torque_z", "τ_z (yaw) [N m]")), "torques")
+    fig, skipped = _columns_plot(runs, "Fig. 5a: applied torques (body FRD)",
+                                 (("torque_x", "τ_x (roll) [N m]"), ("torque_y", "τ_y (pitch) [N m]"),
+                                  ("torque_z", "τ_z (yaw) [N m]")), "torques", table="truth", need=all,
+                                 missing="needs simulation truth", xlabel=_TIME_LABEL["sim"])
+    if fig is None:
+        return None, skipped
+    limits = sorted({r.scenario.vehicle.torque_max for r in runs if r.scenario is not None})
+    for ax in fig.axes:
+        for j, lim in enumerate(limits):
+            for sign in (1.0, -1.0):
+                line = ax.axhline(sign * lim, color="firebrick", linewidth=0.9, linestyle=(0, (6, 3)), zorder=1,
+                                  label=f"limit ±{lim:g} N m" if (j == 0 and sign > 0) else None)
+                line.set_gid(f"limit:torque_max:{sign * lim:g}")
+    return _finish(fig, fig.axes, _TIME_LABEL["sim"]), skipped
 
 
 def _vehicle_position(r: RunData) -> tuple[Table, tuple[str, str, str]] | None:
@@ -198,12 +298,12 @@ def fig_path3d(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
             skipped.append(f"{r.label}: vehicle path (no truth, no LOCAL_POSITION_NED)")
         else:
             tab, (n, e, d) = vp
-            (line,) = ax.plot(tab[n], tab[e], -tab[d], color=_color(i), label=f"{r.label}: vehicle")
+            (line,) = ax.plot(tab[n], tab[e], -tab[d], **_style(i, len(runs)), label=f"{r.label}: vehicle")
             line.set_gid(f"{r.label}:vehicle")
             drawn = True
         tr = r.series.truth
         if tr is not None and tr.has("target_pos_n"):
-            (line,) = ax.plot(tr["target_pos_n"], tr["target_pos_e"], -tr["target_pos_d"], color=_color(i),
+            (line,) = ax.plot(tr["target_pos_n"], tr["target_pos_e"], -tr["target_pos_d"], **_style(i, len(runs)),
                               linestyle="--", label=f"{r.label}: target")
             line.set_gid(f"{r.label}:target")
             drawn = True
@@ -214,12 +314,12 @@ def fig_path3d(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
     ax.set_xlabel("north x [m]")
     ax.set_ylabel("east y [m]")
     ax.set_zlabel("altitude −z [m]")
-    ax.legend(fontsize="small")
+    _legend(ax)
     return fig, skipped
 
 
 def fig_poi(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
-    """Fig. 4b: the four POI tracks in the virtual image plane [m]; start o, end x.
+    """Fig. 4b: the four POI tracks in the virtual image plane [mm]; start o, end x.
 
     Drawn as the image is seen: n_i (to the right) across, u_i (along the heading) up, so
     "below the centre" is u < 0 as in the paper's reading of its Fig. 4b.
@@ -236,21 +336,21 @@ def fig_poi(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
             continue
         ib = r.series.ibvs
         for p in range(1, 5):
-            u, n = ib[f"u{p}"], ib[f"n{p}"]
+            u, n = 1e3 * ib[f"u{p}"], 1e3 * ib[f"n{p}"]
             ok = np.isfinite(u) & np.isfinite(n)
             u, n = u[ok], n[ok]
             if not u.size:
                 continue
             _plot(ax, n, u, f"{r.label}:poi{p}", f"{r.label}: POIs 1-4" if p == 1 else None,
-                  color=_color(i), alpha=0.4 + 0.15 * p)
+                  color=_color(i), alpha=0.4 + 0.15 * p, linewidth=_style(i, len(runs))["linewidth"], zorder=2 + i)
             _plot(ax, n[:1], u[:1], f"{r.label}:poi{p}:start", "start" if (p == 1 and i == 0) else None,
                   color=_color(i), marker="o", linestyle="none")
             _plot(ax, n[-1:], u[-1:], f"{r.label}:poi{p}:end", "end" if (p == 1 and i == 0) else None,
                   color=_color(i), marker="x", linestyle="none", markersize=9)
     ax.axhline(0.0, color="0.5", linewidth=0.6, zorder=0).set_gid("image-centre:u")
     ax.axvline(0.0, color="0.5", linewidth=0.6, zorder=0).set_gid("image-centre:n")
-    ax.set_xlabel("n [m] (virtual image, to the right)")
-    ax.set_ylabel("u [m] (virtual image, along the heading)")
+    ax.set_xlabel("n [mm] (virtual image plane, to the right)")
+    ax.set_ylabel("u [mm] (virtual image plane, along the heading)")
     ax.set_aspect("equal", adjustable="datalim")
     return _finish(fig, [ax], None), skipped
 
@@ -275,24 +375,26 @@ def fig_positions(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
         if not has_target:
             skipped.append(f"{r.label}: target position (needs simulation truth)")
         for ax, name, tname in zip(axes, names, ("target_pos_n", "target_pos_e", "target_pos_d")):
-            _plot(ax, tab.t, tab[name], f"{r.label}:vehicle_{tname[-1]}", f"{r.label}: vehicle", color=_color(i))
+            _plot(ax, tab.t, tab[name], f"{r.label}:vehicle_{tname[-1]}", f"{r.label}: vehicle", **_style(i, len(runs)))
             if has_target:
                 _plot(ax, tr.t, tr[tname], f"{r.label}:target_{tname[-1]}", f"{r.label}: target",
-                      color=_color(i), linestyle="--")
+                      **_style(i, len(runs)), linestyle="--")
     if not bases:
         return None, skipped
     for ax, lab in zip(axes, ("x (north) [m]", "y (east) [m]", "z (down) [m]")):
         ax.set_ylabel(lab)
     _shade(axes, runs, shaded)
+    _mark_events(axes, runs)
     return _finish(fig, axes, _time_label(bases)), skipped
 
 
 def _ibvs_plot(runs: Sequence[RunData], title: str, cols: Sequence[tuple[str, str]],
                what: str) -> tuple[Figure | None, list[str]]:
     """One subplot per IBVS signal column; runs with none of the columns are skipped."""
-    return _columns_plot(runs, title, cols, what, table="ibvs", need=any,
-                         missing="needs the companion's IBVS DEBUG_FLOAT_ARRAY",
-                         xlabel="t [s] (frame time = simulation time)")
+    xlabel = "t [s] (frame time = simulation time)"
+    fig, skipped = _columns_plot(runs, title, cols, what, table="ibvs", need=any,
+                                 missing="needs the companion's IBVS DEBUG_FLOAT_ARRAY", xlabel=xlabel)
+    return (_finish(fig, fig.axes, xlabel) if fig is not None else None), skipped
 
 
 def fig_errors(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
@@ -331,14 +433,15 @@ def fig_roll_pitch(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
             skipped.append(f"{r.label}: desired roll/pitch (no truth roll_d/pitch_d, no ATTITUDE_TARGET)")
         bases.add(act.time_base)
         for ax, a, d in zip(axes, names[:2], names[2:]):
-            _plot(ax, act.t, act[a], f"{r.label}:{a}", f"{r.label}: actual", color=_color(i))
+            _plot(ax, act.t, act[a], f"{r.label}:{a}", f"{r.label}: actual", **_style(i, len(runs)))
             if des is not None:
-                _plot(ax, des.t, des[d], f"{r.label}:{d}", f"{r.label}: desired", color=_color(i), linestyle="--")
+                _plot(ax, des.t, des[d], f"{r.label}:{d}", f"{r.label}: desired", **_style(i, len(runs)), linestyle="--")
     if not bases:
         return None, skipped
     axes[0].set_ylabel("roll φ [rad]")
     axes[1].set_ylabel("pitch θ [rad]")
     _shade(axes, runs, shaded)
+    _mark_events(axes, runs)
     return _finish(fig, axes, _time_label(bases)), skipped
 
 
@@ -353,7 +456,7 @@ def fig_thrust(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
     for i, r in enumerate(runs):
         s = r.series
         if s.truth is not None and s.truth.has("thrust"):
-            _plot(ax, s.truth.t, s.truth["thrust"], f"{r.label}:thrust", f"{r.label}: applied [N]", color=_color(i))
+            _plot(ax, s.truth.t, s.truth["thrust"], f"{r.label}:thrust", f"{r.label}: applied [N]", **_style(i, len(runs)))
             bases.add("sim")
             shaded.append(r)
         elif s.attitude_target is not None and s.attitude_target.has("thrust"):
@@ -362,7 +465,7 @@ def fig_thrust(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
                 ax_norm.set_ylabel("thrust setpoint, normalised [-]")
             at = s.attitude_target
             _plot(ax_norm, at.t, at["thrust"], f"{r.label}:thrust_norm", f"{r.label}: setpoint [-]",
-                  color=_color(i), linestyle=":")
+                  **_style(i, len(runs)), linestyle=":")
             bases.add("boot")
             skipped.append(f"{r.label}: applied thrust in N (no truth; drew the normalised setpoint)")
         else:
@@ -371,8 +474,14 @@ def fig_thrust(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
         return None, skipped
     ax.set_ylabel("thrust T [N]")
     _shade(axes, runs, shaded)
+    _mark_events(axes, runs)
+    if shaded:
+        for lim in sorted({r.scenario.vehicle.thrust_max for r in shaded if r.scenario is not None}):
+            line = ax.axhline(lim, color="firebrick", linewidth=0.9, linestyle=(0, (6, 3)), zorder=1,
+                              label=f"limit {lim:g} N")
+            line.set_gid(f"limit:thrust_max:{lim:g}")
     if ax_norm is not None:
-        ax_norm.legend(fontsize="small", loc="lower right")
+        _legend(ax_norm, loc="lower right")
     return _finish(fig, axes, _time_label(bases)), skipped
 
 
@@ -387,16 +496,16 @@ def fig_yaw(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
         s = r.series
         if s.truth is not None and s.truth.has("yaw") and s.truth.has("target_yaw"):
             tr = s.truth
-            _plot(axes[0], tr.t, _unwrap(tr["yaw"]), f"{r.label}:yaw", f"{r.label}: vehicle", color=_color(i))
+            _plot(axes[0], tr.t, _unwrap(tr["yaw"]), f"{r.label}:yaw", f"{r.label}: vehicle", **_style(i, len(runs)))
             _plot(axes[0], tr.t, _unwrap(tr["target_yaw"]), f"{r.label}:target_yaw", f"{r.label}: target",
-                  color=_color(i), linestyle="--")
+                  **_style(i, len(runs)), linestyle="--")
             _plot(axes[1], *_break_jumps(tr.t, _wrap(tr["target_yaw"] - tr["yaw"])), f"{r.label}:yaw_err",
-                  r.label, color=_color(i))
+                  r.label, **_style(i, len(runs)))
             bases.add("sim")
             shaded.append(r)
         elif s.attitude is not None:
             _plot(axes[0], s.attitude.t, _unwrap(s.attitude["yaw"]), f"{r.label}:yaw", f"{r.label}: vehicle",
-                  color=_color(i))
+                  **_style(i, len(runs)))
             bases.add("boot")
             skipped.append(f"{r.label}: target yaw and yaw error (need simulation truth)")
         else:
@@ -406,6 +515,7 @@ def fig_yaw(runs: Sequence[RunData]) -> tuple[Figure | None, list[str]]:
     axes[0].set_ylabel("yaw ψ, unwrapped [rad]")
     axes[1].set_ylabel("yaw error wrap(ψ_t − ψ) [rad]")
     _shade(axes, runs, shaded)
+    _mark_events(axes, runs)
     return _finish(fig, axes, _time_label(bases)), skipped
 
 
@@ -452,26 +562,64 @@ def _cell(v: object) -> str:
     return html.escape(str(v))
 
 
+#: What each metric means, in words (definitions in skyservo/metrics.py; claims in docs/reproduction.md §2).
+METRIC_TEXT = {
+    "duration_s": "simulated time covered by the log",
+    "rtf": "real-time factor: simulated seconds per wall-clock second",
+    "crashed": "did the vehicle hit the ground too fast or tilt past the crash limit",
+    "offboard_time_s": "time the companion was in control (PX4 OFFBOARD / ArduPilot GUIDED)",
+    "fov_retention": "share of the time, from engagement on, with all four markers in the camera image "
+                     "(1 = the target never left the view)",
+    "xy_converge_time_s": "time from engagement until the vehicle stays within 0.15 m of the target "
+                          "horizontally (until the wind starts); the paper claims < 5 s",
+    "altitude_converge_time_s": "time from engagement until the height above the target stays within 0.10 m "
+                                "of z_d; the paper claims < 5 s",
+    "xy_err_rms_m": "RMS horizontal distance between vehicle and target, before / during / after the wind",
+    "yaw_err_max_rad": "largest heading error to the target, before / during / after the wind; the paper: "
+                       "close to 0.05 rad under perturbation",
+    "thrust_max_n": "largest applied thrust over every inner-loop step (limit vehicle.thrust_max)",
+    "torque_max_nm": "largest applied torque on any axis (limit vehicle.torque_max)",
+    "thrust_sat_frac": "fraction of inner-loop steps with the thrust at its limit",
+    "torque_sat_frac": "fraction of inner-loop steps with a torque at its limit",
+    "setpoint_latency_ms": "wall time from a camera frame to the setpoint computed from it (median, 99th percentile)",
+}
+
+
 def render_index(labels: Sequence[str], metrics: dict[str, dict], figures: dict[str, Path],
-                 skipped: dict[str, list[str]], sources: dict[str, str]) -> str:
-    """index.html text: metrics table (runs as columns), unavailable reasons, figures, skipped."""
+                 skipped: dict[str, list[str]], sources: dict[str, str],
+                 events: dict[str, Sequence[Event]] | None = None) -> str:
+    """index.html text: metrics table (runs as columns) with each metric explained, unavailable
+    reasons, events table, figures (by file name: relative to index.html), skipped."""
     head = "".join(f"<th>{html.escape(lb)}</th>" for lb in labels)
     rows = []
     for i, (key, _) in enumerate(_flat_metrics(metrics[labels[0]])):
         cells = "".join(f"<td>{_cell(_flat_metrics(metrics[lb])[i][1])}</td>" for lb in labels)
-        rows.append(f"<tr><th>{html.escape(key)}</th>{cells}</tr>")
+        text = METRIC_TEXT.get(key.split(".")[0], "")
+        rows.append(f"<tr><th>{html.escape(key)}</th>{cells}<td class='what'>{html.escape(text)}</td></tr>")
     out = ["<!doctype html><html><head><meta charset='utf-8'><title>skyservo report</title>",
            "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse}"
-           "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}img{max-width:100%}</style></head><body>",
+           "td,th{border:1px solid #ccc;padding:2px 8px;text-align:right}td.what,td.l{text-align:left}"
+           "img{max-width:100%}</style></head><body>",
            "<h1>skyservo report</h1>", "<h2>Logs</h2><ul>"]
     out += [f"<li>{html.escape(lb)}: {html.escape(sources[lb])}</li>" for lb in labels]
-    out += ["</ul><h2>Metrics</h2>", f"<table><tr><th>metric</th>{head}</tr>", *rows, "</table>"]
+    out += ["</ul><h2>Metrics</h2>", f"<table><tr><th>metric</th>{head}<th>what it says</th></tr>", *rows, "</table>"]
     reasons = [(lb, k, why) for lb in labels for k, why in metrics[lb]["unavailable"].items()]
     if reasons:
         out.append("<h3>Unavailable metrics</h3><ul>")
         out += [f"<li>{html.escape(lb)}: <code>{html.escape(k)}</code>: {html.escape(why)}</li>"
                 for lb, k, why in reasons]
         out.append("</ul>")
+    if events:
+        out.append("<h2>Events</h2><p>Simulation time where the log has truth; the vertical lines on the time "
+                   "plots mark offboard engaged / left, target lost / found (not all four markers in the image), "
+                   "failsafes (STATUSTEXT of severity WARNING or worse) and crashes; the wind window is shaded.</p>")
+        out.append("<table><tr><th>run</th><th>t [s]</th><th>event</th><th>detail</th></tr>")
+        for lb in labels:
+            for ev in events.get(lb, ()):
+                t = "—" if ev.t_sim is None else f"{ev.t_sim:.2f}"
+                out.append(f"<tr><td class='l'>{html.escape(lb)}</td><td>{t}</td><td class='l'>"
+                           f"{html.escape(ev.kind.value)}</td><td class='l'>{html.escape(ev.detail)}</td></tr>")
+        out.append("</table>")
     out.append("<h2>Figures</h2>")
     for stem, caption, _ in FIGURES:
         out.append(f"<h3>{html.escape(caption)}</h3>")
@@ -485,10 +633,34 @@ def render_index(labels: Sequence[str], metrics: dict[str, dict], figures: dict[
     return "\n".join(out)
 
 
+def _remove_previous(out_dir: Path) -> list[str]:
+    """Remove the files a previous report listed in its manifest (only those, only plain file
+    names inside out_dir); returns the names removed."""
+    manifest = out_dir / MANIFEST
+    if not manifest.is_file():
+        return []
+    try:
+        names = json.loads(manifest.read_text(encoding="utf-8")).get("files", [])
+    except (ValueError, AttributeError):
+        return []
+    removed = []
+    for name in names:
+        if not isinstance(name, str) or Path(name).name != name or name in ("", ".", ".."):
+            continue                                      # never outside the folder
+        p = out_dir / name
+        if p.is_file():
+            p.unlink()
+            removed.append(name)
+    manifest.unlink()
+    return removed
+
+
 def make_report(runs: Sequence[RunData], metrics: dict[str, dict], out_dir: Path,
                 sources: dict[str, str] | None = None, dpi: int = 100) -> ReportResult:
-    """Draw every figure of :data:`FIGURES`, write PNGs and index.html into ``out_dir``."""
+    """Draw every figure of :data:`FIGURES`, write PNGs, index.html and the manifest into
+    ``out_dir`` after removing what the previous report there wrote."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    _remove_previous(out_dir)
     figures: dict[str, Path] = {}
     skipped: dict[str, list[str]] = {}
     for stem, _, fn in FIGURES:
@@ -499,8 +671,12 @@ def make_report(runs: Sequence[RunData], metrics: dict[str, dict], out_dir: Path
             fig.savefig(path, dpi=dpi)
             figures[stem] = path
     labels = [r.label for r in runs]
-    text = render_index(labels, metrics, figures, skipped, sources or {lb: lb for lb in labels})
+    text = render_index(labels, metrics, figures, skipped, sources or {lb: lb for lb in labels},
+                        {r.label: r.events for r in runs})
     (out_dir / "index.html").write_text(text, encoding="utf-8")
+    written = sorted([p.name for p in figures.values()] + ["index.html"])
+    (out_dir / MANIFEST).write_text(json.dumps({"written_by": "skyservo report", "files": written}, indent=1) + "\n",
+                                    encoding="utf-8")
     return ReportResult(out_dir, figures, skipped, metrics)
 
 
@@ -535,11 +711,17 @@ def main(args: argparse.Namespace) -> int:
         scenario = scenario_for_log(path, args.scenario)
         reader = TlogReader(path, progress=stderr_progress(f"reading {path.name}", sys.stderr,
                                                            progress_enabled(sys.stderr)))
-        series = extract_series(reader)
+        collector, texts = SeriesCollector(), []
+        for rec in reader:
+            collector.add(rec)
+            if rec.msg.get_type() == "STATUSTEXT":
+                texts.extend(statustexts([rec]))
+        series = collector.result()
         windows = resolve_windows(series, scenario)
-        runs.append(RunData(label, series, windows))
+        runs.append(RunData(label, series, windows, tuple(flight_events(series, texts)), scenario))
         metrics[label] = compute_metrics(series, scenario)
-        note = f"{path} ({sum(series.counts.values())} messages; windows and z_d: {windows.source}"
+        rel = os.path.relpath(path.resolve(), out_dir.resolve())
+        note = f"{rel} ({sum(series.counts.values())} messages; windows and z_d: {windows.source}"
         if reader.stats.damage:
             first = reader.stats.damage[0]
             note += f"; {len(reader.stats.damage)} damaged region(s), first at byte {first.offset}"

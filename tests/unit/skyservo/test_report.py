@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import re
 
@@ -89,16 +90,16 @@ def test_fig4b_poi_tracks_with_start_and_end(sitl):
     fig, skipped = report.fig_poi([run])
     assert skipped == []
     for p in range(1, 5):
-        n, u = _xy(fig, f"sitl:poi{p}")                 # as the image is seen: n across, u up
-        np.testing.assert_allclose(u, ibvs[f"u{p}"], **F32)
-        np.testing.assert_allclose(n, ibvs[f"n{p}"], **F32)
+        n, u = _xy(fig, f"sitl:poi{p}")                 # as the image is seen: n across, u up; in mm
+        np.testing.assert_allclose(u, 1e3 * ibvs[f"u{p}"], **F32)
+        np.testing.assert_allclose(n, 1e3 * ibvs[f"n{p}"], **F32)
         sn, su = _xy(fig, f"sitl:poi{p}:start")
         en, eu = _xy(fig, f"sitl:poi{p}:end")
-        assert (su[0], sn[0]) == pytest.approx((ibvs[f"u{p}"][0], ibvs[f"n{p}"][0]), rel=2e-6)
-        assert (eu[0], en[0]) == pytest.approx((ibvs[f"u{p}"][-1], ibvs[f"n{p}"][-1]), rel=2e-6)
+        assert (su[0], sn[0]) == pytest.approx((1e3 * ibvs[f"u{p}"][0], 1e3 * ibvs[f"n{p}"][0]), rel=2e-6)
+        assert (eu[0], en[0]) == pytest.approx((1e3 * ibvs[f"u{p}"][-1], 1e3 * ibvs[f"n{p}"][-1]), rel=2e-6)
         assert _line(fig, f"sitl:poi{p}:start").get_marker() == "o"
     ax = fig.axes[0]
-    assert ax.get_xlabel().startswith("n [m]") and ax.get_ylabel().startswith("u [m]")
+    assert ax.get_xlabel().startswith("n [mm]") and ax.get_ylabel().startswith("u [mm]")
     assert _xy(fig, "image-centre:u")[1].tolist() == [0.0, 0.0]          # horizontal line u = 0
     _assert_units(fig)
 
@@ -292,3 +293,99 @@ def test_run_labels_are_unique():
     labels = report.run_labels([Path("r1/flight.tlog"), Path("r1/companion.tlog"), Path("r2/companion.tlog"),
                                 Path("r2/companion.tlog")])
     assert labels == ["r1", "r1/companion", "r2/companion#3", "r2/companion#4"]
+
+
+# ------------------------------------------------------------------------------------------
+# Readability: events, limits, legends, overlays, index.html, the manifest
+
+
+@pytest.fixture
+def sitl_ev(scripted_flight):
+    from flightcore.config import replace
+    from skyservo.events import flight_events, statustexts
+
+    tlog = read_tlog(scripted_flight.path)
+    series = extract_series(tlog)
+    sc = scripted_flight.scenario
+    sc = replace(sc, vehicle=replace(sc.vehicle, thrust_max=27.0, torque_max=0.02))   # not the paper's literals
+    return report.RunData("sitl", series, resolve_windows(series, sc),
+                          tuple(flight_events(series, statustexts(tlog))), sc)
+
+
+def _events(fig):
+    return {ln.get_gid() for ax in fig.axes for ln in ax.get_lines() if (ln.get_gid() or "").startswith("event:")}
+
+
+TIME_FIGS = ("fig_drag", "fig_positions", "fig_errors", "fig_gains", "fig_torques", "fig_roll_pitch", "fig_thrust",
+             "fig_yaw")
+
+
+@pytest.mark.parametrize("name", TIME_FIGS)
+def test_every_time_plot_marks_the_flights_events(sitl_ev, name):
+    fig, _ = getattr(report, name)([sitl_ev])
+    gids = _events(fig)
+    # scripted: offboard k = 100 .. 1399 (t = 2.0 .. 28.0 s), markers lost k = 200 .. 213 (4.00 .. 4.26 s),
+    # STATUSTEXT WARNING at k = 1400 (28.0 s)
+    for want in ("event:sitl:OFFBOARD_ENGAGED:2.000", "event:sitl:TARGET_LOST:4.000", "event:sitl:TARGET_FOUND:4.280",
+                 "event:sitl:OFFBOARD_LEFT:28.000", "event:sitl:FAILSAFE:28.000"):
+        assert want in gids, (want, sorted(gids))
+    assert _wind_spans(fig) == ["wind:12.0:20.0"]
+    labels = fig.axes[0].get_legend_handles_labels()[1]
+    assert labels.count("target lost") == 1 and "offboard engaged" in labels       # one entry per kind
+
+
+def test_limit_lines_come_from_the_scenario(sitl_ev):
+    fig, _ = report.fig_thrust([sitl_ev])
+    [lim] = [ln for ln in fig.axes[0].get_lines() if (ln.get_gid() or "").startswith("limit:")]
+    assert lim.get_gid() == "limit:thrust_max:27" and lim.get_ydata()[0] == 27.0
+    fig, _ = report.fig_torques([sitl_ev])
+    for ax in fig.axes:
+        ys = sorted(ln.get_ydata()[0] for ln in ax.get_lines() if (ln.get_gid() or "").startswith("limit:torque"))
+        assert ys == [-0.02, 0.02]
+    # without a scenario: no limit drawn (nothing to take it from)
+    bare = report.RunData("sitl", sitl_ev.series, sitl_ev.windows, sitl_ev.events, None)
+    fig, _ = report.fig_thrust([bare])
+    assert not [ln for ln in fig.axes[0].get_lines() if (ln.get_gid() or "").startswith("limit:")]
+
+
+def test_no_one_entry_legends(sitl, foreign):
+    fig, _ = report.fig_yaw([foreign])          # one line: the vehicle's yaw
+    assert all(ax.get_legend() is None for ax in fig.axes)
+    fig, _ = report.fig_errors([sitl[0]])       # one run, wind window: two entries
+    assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["sitl", "wind window"]
+    for ax in fig.axes[1:]:
+        assert ax.get_legend() is None or len(ax.get_legend().get_texts()) >= 2
+
+
+def test_an_overlaid_run_is_not_hidden_under_the_first(sitl):
+    run = sitl[0]
+    other = report.RunData("sitl2", run.series, run.windows)
+    fig, _ = report.fig_drag([run, other])
+    a, b = _line(fig, "sitl:drag_n"), _line(fig, "sitl2:drag_n")
+    assert a.get_linewidth() > b.get_linewidth() and b.get_zorder() > a.get_zorder()    # wide under, narrow on top
+    assert a.get_alpha() < 1.0
+
+
+def test_index_explains_metrics_lists_events_and_uses_relative_paths(scripted_flight, tmp_path):
+    out = tmp_path / "deep" / "rep"
+    assert _run_main([scripted_flight.path], out) == 0
+    html = (out / "index.html").read_text()
+    assert str(tmp_path) not in html                                  # no absolute temporary paths
+    assert "../../flight.tlog" in html
+    assert "RMS horizontal distance between vehicle and target" in html
+    assert "<h2>Events</h2>" in html and "<td>2.00</td><td class='l'>offboard engaged</td>" in html
+    assert "Offboard lost: switching to Hold" in html
+
+
+def test_report_out_removes_only_what_it_wrote_before(scripted_flight, foreign_flight, tmp_path):
+    out = tmp_path / "rep"
+    assert _run_main([scripted_flight.path, foreign_flight.path], out) == 0
+    assert (out / "fig3_drag.png").is_file()
+    (out / "notes.txt").write_text("mine")
+    (out / "fig9_mine.png").write_bytes(b"\x89PNG")
+    assert _run_main([foreign_flight.path], out) == 0                 # no truth: no drag figure this time
+    assert not (out / "fig3_drag.png").exists()                      # the stale figure is gone
+    assert (out / "fig5b_roll_pitch.png").is_file() and (out / "index.html").is_file()
+    assert (out / "notes.txt").read_text() == "mine" and (out / "fig9_mine.png").exists()   # not ours: kept
+    manifest = json.loads((out / report.MANIFEST).read_text())
+    assert "fig3_drag.png" not in manifest["files"] and "fig5b_roll_pitch.png" in manifest["files"]
