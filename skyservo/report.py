@@ -202,6 +202,8 @@ def _legend(ax, **kw) -> None:
     """A legend only when it has two or more entries (a one-entry legend says nothing)."""
     handles, labels = ax.get_legend_handles_labels()
     if len(labels) >= 2:
+        if len(labels) > 4 and not kw:      # a long legend goes beside the plot, not over the data
+            kw = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0)}
         ax.legend(handles, labels, fontsize="small", **{"loc": "best", **kw})
 
 
@@ -680,6 +682,16 @@ def make_report(runs: Sequence[RunData], metrics: dict[str, dict], out_dir: Path
     return ReportResult(out_dir, figures, skipped, metrics)
 
 
+def _log_name(log: Path, out_dir: Path) -> str:
+    """How index.html names a log: its path relative to the report folder; a log in another tree
+    (nothing in common but the root) by its run folder and file name only, so no machine's
+    temporary or home paths end up in a report that is shared."""
+    a, b = os.path.abspath(log), os.path.abspath(out_dir)
+    if os.path.commonpath([a, b]) == os.path.abspath(os.sep):
+        return f"{Path(a).parent.name}/{Path(a).name} (outside the report's folder tree)"
+    return os.path.relpath(a, b)
+
+
 def run_labels(paths: Sequence[Path]) -> list[str]:
     """Short unique labels: the run folder's name for flight.tlog, else the file stem; clashes
     become ``folder/stem`` (two runs' companion.tlog), then get ``#n``."""
@@ -720,7 +732,7 @@ def main(args: argparse.Namespace) -> int:
         windows = resolve_windows(series, scenario)
         runs.append(RunData(label, series, windows, tuple(flight_events(series, texts)), scenario))
         metrics[label] = compute_metrics(series, scenario)
-        rel = os.path.relpath(path.resolve(), out_dir.resolve())
+        rel = _log_name(path, out_dir)
         note = f"{rel} ({sum(series.counts.values())} messages; windows and z_d: {windows.source}"
         if reader.stats.damage:
             first = reader.stats.damage[0]
