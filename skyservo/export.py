@@ -228,8 +228,9 @@ def raw_array(msg) -> dict:
 
 
 def array_topic_name(msg) -> str:
-    name = re.sub(r"[^A-Za-z0-9_]", "_", _text(msg.name)) or f"id{msg.array_id}"
-    return f"{name}" if name else str(msg.array_id)
+    """The last topic level of a DEBUG_FLOAT_ARRAY: its name (non-word characters as "_"), or
+    ``id<array_id>`` for an empty name."""
+    return re.sub(r"[^A-Za-z0-9_]", "_", _text(msg.name)) or f"id{msg.array_id}"
 
 
 def unit_suffix(unit: str) -> str:
@@ -541,6 +542,12 @@ def main(args: argparse.Namespace) -> int:
     show = not args.no_progress and progress_enabled(sys.stderr)
     reader = TlogReader(args.log, progress=stderr_progress(f"reading {args.log.name}", sys.stderr, show))
     records = list(reader)
+    if not records:
+        print(f"skyservo export: {args.log}: no MAVLink records (not a tlog?)", file=sys.stderr)
+        return 1
+    if args.format == "mcap" and not out.parent.is_dir():
+        print(f"skyservo export: --out {out}: folder {out.parent} does not exist", file=sys.stderr)
+        return 2
     if reader.stats.damage:
         print(f"skyservo export: {len(reader.stats.damage)} damaged region(s) skipped "
               f"({reader.stats.damaged_bytes} bytes)", file=sys.stderr)

@@ -375,9 +375,12 @@ def main(args: argparse.Namespace) -> int:
     if args.fps is not None and not (args.fps > 0 and math.isfinite(args.fps)):
         print(f"skyservo video: --fps {args.fps} must be a positive number", file=sys.stderr)
         return 2
+    out = args.out or args.run_dir / "onboard.mp4"
+    if out.suffix.lower() != ".mp4" or not out.parent.is_dir():
+        print(f"skyservo video: --out {out}: needs an .mp4 file name in an existing folder", file=sys.stderr)
+        return 2
     scenario = load_scenario(sc_path)
     series = extract_series(TlogReader(log))
-    out = args.out or args.run_dir / "onboard.mp4"
     show = not args.no_progress and progress_enabled(sys.stderr)
     try:
         res = make_video(series, scenario, out, fps=args.fps, layout=args.layout, renderer=args.renderer,
@@ -385,6 +388,9 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"skyservo video: {log}: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:                      # no MP4 writer in this OpenCV build
+        print(f"skyservo video: {exc}", file=sys.stderr)
+        return 1
     dur = res.frames / res.fps
     print(f"video: {res.frames} frames at {res.fps:g} fps ({dur:.2f} s), codec {res.codec} "
           f"({'H.264' if res.codec == 'avc1' else 'MPEG-4 part 2'}): {out}; rendered in {res.wall_s:.1f} s "

@@ -255,3 +255,13 @@ def test_column_units():
     assert export.column("time_boot_ms", "ms") == "time_boot_ms"
     assert export.column("target_acc_n", "m/s^2") == "target_acc_n_m_s2"
     assert export.column("state", "enum") == "state" and export.column("wind_gate", "-") == "wind_gate"
+
+
+def test_export_not_a_tlog_and_bad_out(tmp_path, capsys, scripted_flight):
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(b"hello, not mavlink at all" * 10)
+    assert _run([junk, "--format", "mcap", "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "no MAVLink records" in err and err.count("\n") == 1
+    assert _run([scripted_flight.path, "--format", "mcap", "--out", tmp_path / "no" / "x.mcap", "--no-progress"]) == 2
+    assert "does not exist" in capsys.readouterr().err

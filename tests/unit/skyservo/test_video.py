@@ -126,3 +126,10 @@ def test_video_without_truth_or_run_folder_is_one_line_exit_2(lb, tmp_path, caps
     assert _main([tmp_path / "nowhere", "--no-progress"]) == 2
     assert "no flight.tlog" in capsys.readouterr().err
     assert _main([run, "--fps", "0", "--no-progress"]) == 2
+
+
+def test_video_bad_out_is_exit_2(lb, tmp_path, capsys):
+    run = _run_dir(lb, tmp_path)
+    assert _main([run, "--out", tmp_path / "missing" / "v.mp4", "--no-progress"]) == 2
+    assert _main([run, "--out", tmp_path / "v.avi", "--no-progress"]) == 2
+    assert capsys.readouterr().err.count("needs an .mp4 file name") == 2
