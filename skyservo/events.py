@@ -104,7 +104,7 @@ def wall_to_sim(series: LogSeries, wall_s: float) -> float | None:
 
 
 def flight_events(series: LogSeries, texts: Iterable[StatusText] = ()) -> list[Event]:
-    """Every event of one log, sorted by record time."""
+    """Every event of one log, in simulation-time order when every event has one, else by record time."""
     out: list[Event] = []
     tr = series.truth
     if tr is not None and tr.wall is not None:
@@ -140,5 +140,8 @@ def flight_events(series: LogSeries, texts: Iterable[StatusText] = ()) -> list[E
     for st in texts:
         kind = EventKind.FAILSAFE if st.severity <= SEVERITY_WARNING else EventKind.STATUSTEXT
         out.append(Event(kind, st.wall_s, wall_to_sim(series, st.wall_s), st.text))
-    out.sort(key=lambda e: (e.wall_s, e.kind.value))
+    if out and all(e.t_sim is not None for e in out):
+        out.sort(key=lambda e: (e.t_sim, e.wall_s))     # simulation order (the two processes' clocks differ)
+    else:
+        out.sort(key=lambda e: (e.wall_s, e.kind.value))
     return out

@@ -241,6 +241,8 @@ def test_csv_tables_have_units_and_the_logs_values(scripted_flight, tmp_path, lb
     assert ("offboard engaged", 2.0) in kinds and ("offboard left", 28.0) in kinds
     assert ("target lost", 4.0) in kinds and ("target found", pytest.approx(4.28)) in kinds
     assert ("wind start", 12.0) in kinds and ("wind end", 20.0) in kinds
+    ts = [float(r["t_sim_s"]) for r in rows]
+    assert ts == sorted(ts)                                  # in simulation order
     [fs] = [r for r in rows if r["kind"] == "failsafe"]
     assert fs["detail"] == "Offboard lost: switching to Hold"
 
