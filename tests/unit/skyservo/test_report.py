@@ -389,3 +389,21 @@ def test_report_out_removes_only_what_it_wrote_before(scripted_flight, foreign_f
     assert (out / "notes.txt").read_text() == "mine" and (out / "fig9_mine.png").exists()   # not ours: kept
     manifest = json.loads((out / report.MANIFEST).read_text())
     assert "fig3_drag.png" not in manifest["files"] and "fig5b_roll_pitch.png" in manifest["files"]
+
+
+def test_foreign_log_events_sit_on_the_boot_time_axis(lb, tmp_path):
+    """No truth: a WARNING STATUSTEXT at record time W0 + 12 s is drawn at the vehicle's time
+    since boot of that record (100 s + 12 s), through its ATTITUDE samples."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from skyservo.events import flight_events, statustexts
+
+    b = lb.TlogBuilder()
+    lb.build_foreign(b)
+    b.add(lb.W0 + 12.0, mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_CRITICAL, b"EKF failsafe", 0, 0))
+    tlog = read_tlog(b.write(tmp_path / "f.tlog"))
+    series = extract_series(tlog)
+    run = report.RunData("real", series, resolve_windows(series, None), tuple(flight_events(series, statustexts(tlog))))
+    fig, _ = report.fig_roll_pitch([run])
+    assert _events(fig) == {"event:real:FAILSAFE:112.000"}
+    assert [e.detail for e in run.events if e.kind.name == "FAILSAFE"] == ["EKF failsafe"]
