@@ -44,10 +44,11 @@ from flightcore import wire
 from flightcore.errors import ConfigError, LinkTimeout
 
 from companion.attitude_buffer import TimesyncEstimate, timesync_update
-from companion.engage import VehicleView
+from companion.engage import MavResult, Request, VehicleMode, VehicleView
 
 log = logging.getLogger(__name__)
 
+MAV_TYPE_GCS = 6
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -125,8 +126,8 @@ def personality_of(autopilot: int) -> str | None:
     return {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(int(autopilot))
 
 
-def classify_mode(personality: str, custom_mode: int) -> tuple[str, str]:
-    """HEARTBEAT.custom_mode -> (kind, name); kind is "offboard", "hold" or "other".
+def classify_mode(personality: str, custom_mode: int) -> tuple[VehicleMode, str]:
+    """HEARTBEAT.custom_mode -> (kind, name); kind is OFFBOARD, HOLD or OTHER.
 
     PX4: custom_mode = main << 16 | sub << 24; OFFBOARD is main 6, Hold is AUTO(4).LOITER(3).
     ArduPilot: custom_mode = mode number; GUIDED_NOGPS (20) is our offboard; ALT_HOLD, GUIDED,
@@ -139,27 +140,30 @@ def classify_mode(personality: str, custom_mode: int) -> tuple[str, str]:
         if main == 4:
             name += "." + PX4_AUTO_SUB.get(sub, str(sub))
         if main == PX4_OFFBOARD[0]:
-            return "offboard", name
+            return VehicleMode.OFFBOARD, name
         if (main, sub) == PX4_HOLD:
-            return "hold", name
-        return "other", name
+            return VehicleMode.HOLD, name
+        return VehicleMode.OTHER, name
     name = AP_MODES.get(cm, f"MODE{cm}")
     if cm == AP_OFFBOARD:
-        return "offboard", name
+        return VehicleMode.OFFBOARD, name
     if cm in AP_HOLD_MODES:
-        return "hold", name
-    return "other", name
+        return VehicleMode.HOLD, name
+    return VehicleMode.OTHER, name
 
 
-def mode_command(personality: str, which: str, armed: bool) -> tuple[float, float, float]:
-    """DO_SET_MODE (param1, param2, param3) for "offboard" or "hold"."""
+def mode_command(personality: str, which: Request, armed: bool) -> tuple[float, float, float]:
+    """DO_SET_MODE (param1, param2, param3) for Request.OFFBOARD or Request.HOLD."""
     base = float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
-    if which not in ("offboard", "hold"):
-        raise ValueError(f"unknown mode request {which!r}")
+    if which not in (Request.OFFBOARD, Request.HOLD):
+        raise ValueError(f"not a mode request: {which!r}")
     if personality == "px4":
-        main, sub = PX4_OFFBOARD if which == "offboard" else PX4_HOLD
+        main, sub = PX4_OFFBOARD if which is Request.OFFBOARD else PX4_HOLD
         return base, float(main), float(sub)
-    return base, float(AP_OFFBOARD if which == "offboard" else AP_HOLD), 0.0
+    return base, float(AP_OFFBOARD if which is Request.OFFBOARD else AP_HOLD), 0.0
+
+
+_NET_SCHEMES = frozenset({"udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin"})
 
 
 def parse_mavlink_url(url: str) -> tuple[str, dict[str, Any]]:
@@ -173,6 +177,11 @@ def parse_mavlink_url(url: str) -> tuple[str, dict[str, Any]]:
     if not url or ":" not in url:
         raise ConfigError(f"--mavlink {url!r}: expected a pymavlink connection string such as "
                           "udpin:0.0.0.0:14540, tcp:HOST:PORT or serial:DEVICE:BAUD")
+    scheme, _, rest = url.partition(":")
+    if scheme in _NET_SCHEMES:
+        host, sep, port = rest.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise ConfigError(f"--mavlink {url!r}: expected {scheme}:HOST:PORT with a port in 1..65535")
     return url, {}
 
 
@@ -225,9 +234,14 @@ class LinkConfig:
     skip_msg_ids: frozenset[int] = SKIP_MSG_IDS
 
 
+#: The mode an accepted DO_SET_MODE puts the vehicle in, by request and personality.
+_ASSUMED = {Request.OFFBOARD: {"px4": (VehicleMode.OFFBOARD, "OFFBOARD"), "ardupilot": (VehicleMode.OFFBOARD, "GUIDED_NOGPS")},
+            Request.HOLD: {"px4": (VehicleMode.HOLD, "AUTO.LOITER"), "ardupilot": (VehicleMode.HOLD, "LOITER")}}
+
+
 @dataclass
 class _Pending:
-    which: str
+    which: Request
     sent_s: float
 
 
@@ -254,8 +268,8 @@ class OffboardClient:
         self.last_heartbeat_s = -math.inf
         self.heartbeat: Any = None
         self._link_lost_logged = False
-        self._mode: tuple[str, str] = ("unknown", "")
-        self._assumed_mode: tuple[str, str] | None = None
+        self._mode: tuple[VehicleMode, str] = (VehicleMode.UNKNOWN, "")
+        self._assumed_mode: tuple[VehicleMode, str] | None = None
         self._pending: dict[int, _Pending] = {}
         self._offboard_ack: int | None = None
         self.acks: list[tuple[int, int]] = []  # (command, result) of matched ACKs, in order
@@ -423,20 +437,20 @@ class OffboardClient:
         for seq, chunk in enumerate(chunks):
             self._send(mav.statustext_encode(int(severity), chunk, self._statustext_id, seq))
 
-    def request_mode(self, which: str) -> None:
-        """DO_SET_MODE to "offboard" (OFFBOARD / GUIDED_NOGPS) or "hold" (AUTO.LOITER / LOITER)."""
+    def request_mode(self, which: Request) -> None:
+        """DO_SET_MODE to Request.OFFBOARD (OFFBOARD / GUIDED_NOGPS) or Request.HOLD (AUTO.LOITER / LOITER)."""
         if self.personality is None:
             raise RuntimeError("request_mode before the autopilot personality is known")
         armed = bool(self.heartbeat is not None and self.heartbeat.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
         p1, p2, p3 = mode_command(self.personality, which, armed)
         self._command(MAV_CMD_DO_SET_MODE, (p1, p2, p3), which)
-        log.info("DO_SET_MODE %s (p1=%g p2=%g p3=%g)", which, p1, p2, p3)
+        log.info("DO_SET_MODE %s (p1=%g p2=%g p3=%g)", which.value, p1, p2, p3)
 
     def arm(self) -> None:
-        self._command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0, 0.0), "arm")
+        self._command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0, 0.0), Request.ARM)
         log.info("COMPONENT_ARM_DISARM arm")
 
-    def _command(self, command: int, params: tuple[float, float, float], which: str) -> None:
+    def _command(self, command: int, params: tuple[float, float, float], which: Request) -> None:
         mav = self._mav
         if mav is None:
             return
@@ -626,7 +640,7 @@ class OffboardClient:
         return True
 
     def _on_heartbeat(self, msg: Any) -> None:
-        if msg.type in (MAV_TYPE_ONBOARD_CONTROLLER, 6) or msg.autopilot == MAV_AUTOPILOT_INVALID:
+        if msg.type in (MAV_TYPE_ONBOARD_CONTROLLER, MAV_TYPE_GCS) or msg.autopilot == MAV_AUTOPILOT_INVALID:
             return  # a GCS or a companion using the autopilot's ids: not the vehicle
         learned = personality_of(msg.autopilot)
         if self.cfg.autopilot == "auto":
@@ -659,19 +673,16 @@ class OffboardClient:
             self.foreign_acks += 1
             log.debug("ignoring COMMAND_ACK %d result %d for %s", msg.command, msg.result, tgt)
             return
-        if msg.result != 5:  # IN_PROGRESS: a final ACK follows
+        if msg.result != MavResult.IN_PROGRESS:  # a final ACK follows
             del self._pending[msg.command]
         self.acks.append((int(msg.command), int(msg.result)))
-        log.info("COMMAND_ACK %d (%s): result %d", msg.command, pending.which, msg.result)
+        log.info("COMMAND_ACK %d (%s): result %d", msg.command, pending.which.value, msg.result)
         if msg.command == MAV_CMD_DO_SET_MODE:
-            if pending.which == "offboard":
+            if pending.which is Request.OFFBOARD:
                 self._offboard_ack = int(msg.result)
-            if msg.result == 0:
+            if msg.result == MavResult.ACCEPTED and pending.which in _ASSUMED:
                 # The heartbeat may lag the ACK: believe the new mode until the next heartbeat.
-                kind = pending.which
-                name = {"px4": {"offboard": "OFFBOARD", "hold": "AUTO.LOITER"},
-                        "ardupilot": {"offboard": "GUIDED_NOGPS", "hold": "LOITER"}}[self.personality or "px4"][kind]
-                self._assumed_mode = (kind, name)
+                self._assumed_mode = _ASSUMED[pending.which][self.personality or "px4"]
 
     def _on_timesync(self, msg: Any) -> None:
         now_ns = time.monotonic_ns()
@@ -701,7 +712,7 @@ class OffboardClient:
     def mode(self) -> tuple[str, str]:
         """(kind, name) of the vehicle mode as last known; ("unknown", "") while not connected."""
         if not self.connected:
-            return "unknown", ""
+            return VehicleMode.UNKNOWN, ""
         return self._assumed_mode or self._mode
 
     def view(self) -> VehicleView:

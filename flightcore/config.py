@@ -241,6 +241,8 @@ class CompanionParams:
     lost_hold: float = _f(3.0, "s", 0.0, 600.0, doc="after this long lost, ask the autopilot for hold")
     estimator_bandwidth: float = _f(10.0, "rad/s", 0.0, 100.0, lo_open=True,
                                     doc="relative-motion estimator filter bandwidth (estimate mode)")
+    reengage_max: int = _f(3, "-", 0, 100, doc="re-engagements after an autopilot link outage per run "
+                                                "(vehicle found in hold when the link is back)")
 
 
 @dataclass(frozen=True)

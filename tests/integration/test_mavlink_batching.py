@@ -10,6 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.harness import PlantThread
+from companion.engage import VehicleMode
 from companion.offboard import LinkConfig, OffboardClient
 from flightcore import wire
 from flightcore.config import load_scenario
@@ -116,11 +117,11 @@ def test_poll_until_holds_back_what_follows_the_frames_telemetry(tmp_path):
         time.sleep(0.2)   # everything has arrived before the first poll
         first = client.poll(until_ms=20)
         assert [(m.get_type(), m.time_boot_ms) for m in first] == [("ATTITUDE", 20), ("LOCAL_POSITION_NED", 20)]
-        assert client.mode()[0] == "hold"
+        assert client.mode()[0] is VehicleMode.HOLD
         assert client.poll(until_ms=20) == []                  # nothing more for frame 20
         second = client.poll(until_ms=40)
         assert [(m.get_type(), m.time_boot_ms) for m in second] == [("ATTITUDE", 40), ("LOCAL_POSITION_NED", 40)]
-        assert client.mode() == ("offboard", "OFFBOARD")
+        assert client.mode() == (VehicleMode.OFFBOARD, "OFFBOARD")
         # an autopilot whose clock runs far ahead of the frames (not a lockstep peer) is read on
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             for ms in (60, 5000, 5020):

@@ -20,6 +20,7 @@ import pytest
 
 from companion.app import CompanionOptions, run
 from companion.camera_sources import Frame, QueueSource
+from companion.engage import VehicleMode
 from flightcore import wire
 from flightcore.config import load_scenario
 
@@ -136,13 +137,16 @@ class ScriptedAutopilot:
             self.mav.command_ack_send(m.command, 0, 0, 0, *src)
             self.heartbeat()
 
-    def pump(self, timeout_s: float = 0.0, until_stamp: int | None = None) -> bool:
+    def pump(self, timeout_s: float = 0.0, until_stamp: int | None = None, answered_by: str = "setpoint") -> bool:
+        """Handle what arrives for timeout_s, or until the frame stamped until_stamp [ms] is answered:
+        by its SET_ATTITUDE_TARGET (answered_by="setpoint") or its IBVS signals ("ibvs": a dry run)."""
         deadline = time.monotonic() + timeout_s
+        answers = self.setpoints if answered_by == "setpoint" else self.ibvs
         while True:
             m = self.conn.recv_match(blocking=False)
             if m is not None:
                 self._handle(m)
-                if until_stamp is not None and until_stamp in self.setpoints:
+                if until_stamp is not None and until_stamp in answers:
                     return True
                 continue
             if until_stamp is None and time.monotonic() >= deadline:
@@ -158,21 +162,21 @@ class ScriptedAutopilot:
             self.heartbeat()
             self.pump(0.1)
 
-    def step(self, source: QueueSource, image, intr, yaw: float = 0.0):
-        """Frame k: state stamped t_k, then the frame; wait for the setpoint stamped t_k."""
+    def step(self, source: QueueSource, image, intr, yaw: float = 0.0, answered_by: str = "setpoint"):
+        """Frame k: state stamped t_k, then the frame; wait for the setpoint (or IBVS) stamped t_k."""
         t_ms = self.k * DT_MS
         if self.k % 25 == 0:
             self.heartbeat()
         self.mav.attitude_send(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
         self.mav.local_position_ned_send(t_ms, 0.0, 0.0, -2.5, 0.0, 0.0, 0.0)
         source.put(Frame(self.k, t_ms * 1000, image, intr, time.monotonic()))
-        assert self.pump(5.0, until_stamp=t_ms), f"no setpoint stamped {t_ms} ms"
+        assert self.pump(5.0, until_stamp=t_ms, answered_by=answered_by), f"no {answered_by} stamped {t_ms} ms"
         self.k += 1
 
-    def steps(self, source: QueueSource, image, intr, n: int) -> None:
+    def steps(self, source: QueueSource, image, intr, n: int, answered_by: str = "setpoint") -> None:
         """n frames of the same image (see :meth:`step`)."""
         for _ in range(n):
-            self.step(source, image, intr)
+            self.step(source, image, intr, answered_by=answered_by)
 
     def modes_requested(self):
         return [(k, int(m.param2), int(m.param3)) for k, m in self.commands if m.command == 176]
@@ -359,9 +363,10 @@ def test_restarted_companion_takes_over_again(scenario, views, tmp_path):
         ap.steps(comp.source, seen, intr, 40)
         comp.finish(ap)
         assert ap.mode == PX4_OFFBOARD and len(ap.modes_requested()) == 1
-        # second companion on the same port, mid-flight: sees OFFBOARD, takes over without a request
+        # second companion on the same port, mid-flight, told to take over a vehicle in offboard
+        # (--allow-external-offboard): sees OFFBOARD, takes over without a request
         ap.companion_heartbeats = 0
-        comp = Companion(sc, port, tmp_path / "b")
+        comp = Companion(sc, port, tmp_path / "b", allow_external_offboard=True)
         ap.wait_companion()
         k0 = ap.k
         ap.steps(comp.source, seen, intr, 40)
@@ -409,6 +414,8 @@ def test_signed_link(scenario, views, tmp_path):
 
 
 def test_dry_run_computes_and_reports_but_never_commands(scenario, views, tmp_path):
+    """--dry-run puts no SET_ATTITUDE_TARGET on the wire, even when a GCS switches the vehicle to
+    OFFBOARD (the old companion streamed its setpoints, so the switch was granted and it flew)."""
     sc = scenario
     seen, _, intr = views
     port = free_udp_port()
@@ -416,13 +423,51 @@ def test_dry_run_computes_and_reports_but_never_commands(scenario, views, tmp_pa
     comp = Companion(sc, port, tmp_path, dry_run=True)
     try:
         ap.wait_companion()
-        ap.steps(comp.source, seen, intr, 60)
+        ap.steps(comp.source, seen, intr, 30, answered_by="ibvs")
+        ap.set_mode(PX4_OFFBOARD)            # a GCS selects OFFBOARD during the dry run
+        ap.steps(comp.source, seen, intr, 30, answered_by="ibvs")
+        summary = comp.finish(ap)
+    finally:
+        ap.close()
+    assert ap.commands == [] and ap.setpoints == {}
+    assert sorted(ap.ibvs) == [k * DT_MS for k in range(60)]
+    assert {ap.ibvs[k * DT_MS]["state"] for k in range(25, 60)} == {STATE["dry_run"]}
+    assert all(math.isfinite(ap.ibvs[k * DT_MS]["sigma_z"]) for k in range(25, 60))
+    # the withheld setpoints are in the signals: level hover (thrust m g) while streaming
+    assert ap.ibvs[10 * DT_MS]["thrust"] == pytest.approx(sc.vehicle.mass * sc.vehicle.gravity, rel=1e-6)
+    assert summary.setpoints == 0 and summary.withheld == 60
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "companion.tlog"))
+    sent = [m.get_type() for m in iter(log.recv_match, None) if m.get_srcComponent() == wire.COMPANION_COMPID]
+    assert "SET_ATTITUDE_TARGET" not in sent and sent.count("DEBUG_FLOAT_ARRAY") == 60
+    text = (tmp_path / "companion.log").read_text()
+    assert 1 <= text.count("dry run, not sent:") <= 2    # at most once per second of frame time
+
+
+def test_external_offboard_is_not_flown_hold_is_requested_at_once(scenario, views, tmp_path):
+    """A GCS switches to OFFBOARD while the companion streams before its own request (frame 10 of
+    25): the old companion took over at frame 25 and flew it; now it requests hold at frame 10."""
+    sc = scenario
+    seen, _, intr = views
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    comp = Companion(sc, port, tmp_path)
+    try:
+        ap.wait_companion()
+        ap.steps(comp.source, seen, intr, 10)
+        ap.set_mode(PX4_OFFBOARD)
+        ap.steps(comp.source, seen, intr, 50)
         comp.finish(ap)
     finally:
         ap.close()
-    assert ap.commands == [] and len(ap.setpoints) == 60
-    assert {ap.ibvs[k * DT_MS]["state"] for k in range(25, 60)} == {STATE["dry_run"]}
-    assert all(math.isfinite(ap.ibvs[k * DT_MS]["sigma_z"]) for k in range(25, 60))
+    assert ap.modes_requested() == [(10, 4, 3)] and ap.mode == PX4_HOLD
+    states = [ap.ibvs[k * DT_MS]["state"] for k in range(60)]
+    assert set(states[:10]) == {STATE["streaming"]} and set(states[10:]) == {STATE["pilot"]}
+    hover = sc.vehicle.mass * sc.vehicle.gravity / sc.vehicle.thrust_max
+    assert all(m.thrust == pytest.approx(hover, abs=1e-6) and list(m.q) == pytest.approx([1, 0, 0, 0], abs=1e-7)
+               for m in ap.setpoints.values())
+    assert any("without the companion's request" in text for _, text in ap.statustexts)
 
 
 class FakeClock:
@@ -453,11 +498,11 @@ def test_link_loss_is_reported_and_a_failed_connection_is_reopened():
 
         assert heartbeat_seen()
         v = client.view()
-        assert (v.connected, v.mode, v.mode_name, v.armed) == (True, "hold", "AUTO.LOITER", True)
+        assert (v.connected, v.mode, v.mode_name, v.armed) == (True, VehicleMode.HOLD, "AUTO.LOITER", True)
         clock.t += 3.5                                   # 3.5 s without a heartbeat
         client.poll()
         v = client.view()
-        assert (v.connected, v.mode) == (False, "unknown")
+        assert (v.connected, v.mode) == (False, VehicleMode.UNKNOWN)
         assert heartbeat_seen() and client.view().connected
 
         def broken():
@@ -473,7 +518,7 @@ def test_link_loss_is_reported_and_a_failed_connection_is_reopened():
         assert client._conn is not None
         ap.conn.close()                                  # a fresh autopilot socket finds the reopened port
         ap = ScriptedAutopilot(port, "px4", mode=PX4_OFFBOARD)
-        assert heartbeat_seen() and client.view().mode == "offboard"
+        assert heartbeat_seen() and client.view().mode is VehicleMode.OFFBOARD
     finally:
         client.close()
         ap.close()

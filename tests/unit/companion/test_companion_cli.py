@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 import pytest
 
@@ -64,3 +65,52 @@ def test_missing_camera_exits_4_within_seconds_and_says_so_in_the_log(tmp_path):
     log_text = (tmp_path / "out" / "companion.log").read_text()
     assert f"camera file:{tmp_path}/none.mp4: no such file" in log_text
     assert "companion finished: camera failed" in log_text
+
+
+@pytest.mark.parametrize("flag", ["--heartbeat-timeout", "--camera-timeout"])
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "-inf"])
+def test_timeouts_negative_nan_or_infinite_are_config_errors(flag, value):
+    # the old companion waited forever on --heartbeat-timeout -1 / nan and gave up on the first
+    # camera gap with --camera-timeout -1
+    with pytest.raises(ConfigError, match=f"^{flag} {value} .*0 = wait forever"):
+        parse(f"{flag}={value}")
+
+
+def test_zero_timeouts_mean_wait_forever():
+    o = parse("--heartbeat-timeout", "0", "--camera-timeout", "0")
+    assert o.heartbeat_timeout_s == 0.0 and o.camera_timeout_s == 0.0
+
+
+def test_options_built_in_code_are_validated_too():
+    from companion.app import CompanionOptions
+
+    for kw, name in (({"heartbeat_timeout_s": math.nan}, "--heartbeat-timeout"),
+                     ({"camera_timeout_s": -1.0}, "--camera-timeout"),
+                     ({"mavlink": "udpin:127.0.0.1:99999"}, "--mavlink"),
+                     ({"camera": "nonsense"}, "--camera"),
+                     ({"autopilot": "inav"}, "--autopilot"),
+                     ({"frame_clock": "gps"}, "--frame-clock")):
+        with pytest.raises(ConfigError, match=name):
+            CompanionOptions(**kw)
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["--mavlink", "udpin:127.0.0.1:99999"], "udpin:127.0.0.1:99999"),
+    (["--mavlink", "udpin:127.0.0.1"], "udpin:127.0.0.1"),
+    (["--heartbeat-timeout", "nan"], "--heartbeat-timeout nan"),
+    (["--camera", "nonsense"], "nonsense"),
+])
+def test_config_errors_exit_2_with_one_line_before_anything_opens(tmp_path, argv, named):
+    """A bad flag: exit 2, one stderr line naming it, and nothing opened (no companion.log, no
+    tlog). The old companion opened the camera and zenoh first, then failed on the link with a
+    traceback (bad port) or logged "companion finished: " with an empty reason."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "companion", *argv, "--out", str(out)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("skyservo companion: ") and named in lines[0], r.stderr
+    assert not out.exists()

@@ -6,15 +6,18 @@ import math
 
 import pytest
 
-from companion.engage import (EngageInputs, EngageParams, VehicleView, engage_step, initial_state)
+from dataclasses import replace
+
+from companion.engage import (EngageInputs, EngageParams, Phase, Request, SetpointKind, VehicleMode, VehicleView,
+                              engage_step, initial_state)
 from flightcore.wire import COMPANION_STATES
 
 DT = 0.02  # 50 Hz frames
 P = EngageParams(engage_after=0.5, lost_keep=0.3, lost_hold=3.0, retry_after=1.0, confirm_timeout=2.0)
 
-HOLD = VehicleView(connected=True, mode="hold", mode_name="AUTO.LOITER", armed=True)
-OFFB = VehicleView(connected=True, mode="offboard", mode_name="OFFBOARD", armed=True)
-POSCTL = VehicleView(connected=True, mode="other", mode_name="POSCTL", armed=True)
+HOLD = VehicleView(connected=True, mode=VehicleMode.HOLD, mode_name="AUTO.LOITER", armed=True)
+OFFB = VehicleView(connected=True, mode=VehicleMode.OFFBOARD, mode_name="OFFBOARD", armed=True)
+POSCTL = VehicleView(connected=True, mode=VehicleMode.OTHER, mode_name="POSCTL", armed=True)
 
 
 def run(script, params=P, n=None, state=None):
@@ -29,13 +32,13 @@ def run(script, params=P, n=None, state=None):
             break
         vis, view, *rest = item
         state, dec = engage_step(state, EngageInputs(t, vis, view, rest[0] if rest else None), params)
-        out.append((t, state.phase, dec))
+        out.append((t, state.phase.value, dec))
         k += 1
     return out, state
 
 
 def requests(trace):
-    return [(t, d.request) for t, _, d in trace if d.request]
+    return [(t, d.request.value) for t, _, d in trace if d.request]
 
 
 def first_time(trace, phase):
@@ -57,15 +60,15 @@ def test_px4_sequence_streams_for_engage_after_then_requests_once_and_tracks():
         t = round(k * DT, 10)
         vis, view = script(k, t)
         state, dec = engage_step(state, EngageInputs(t, vis, view), P)
-        if dec.request == "offboard":
+        if dec.request is Request.OFFBOARD:
             requested_at.append(t)
-        trace.append((t, state.phase, dec))
+        trace.append((t, state.phase.value, dec))
     # streaming starts at the first frame; offboard requested at exactly t = engage_after
     assert trace[0][1] == "streaming"
     assert requests(trace) == [(0.5, "offboard")]
     # hover setpoints while streaming (24 frames t < 0.5), controller output from the request on
-    assert all(d.setpoint == "hover" for t, _, d in trace if t < 0.5)
-    assert [d.setpoint for t, _, d in trace if t >= 0.5] == ["track"] * 36
+    assert all(d.setpoint.value == "hover" for t, _, d in trace if t < 0.5)
+    assert [d.setpoint.value for t, _, d in trace if t >= 0.5] == ["track"] * 36
     assert trace[25][2].reset_controller and sum(d.reset_controller for _, _, d in trace) == 1
     assert first_time(trace, "tracking") == pytest.approx(0.52)
 
@@ -77,7 +80,7 @@ def test_unconfirmed_request_is_repeated_after_confirm_timeout_and_refusal_restr
     def refusing(k, t):
         view = HOLD
         if math.isclose(t, 0.52):
-            view = VehicleView(True, "hold", "AUTO.LOITER", True, offboard_ack=1)  # TEMPORARILY_REJECTED
+            view = VehicleView(True, VehicleMode.HOLD, "AUTO.LOITER", True, offboard_ack=1)  # TEMPORARILY_REJECTED
         return True, view
 
     trace, _ = run(refusing, n=80)
@@ -86,9 +89,19 @@ def test_unconfirmed_request_is_repeated_after_confirm_timeout_and_refusal_restr
     assert any("refused" in text for _, _, d in trace for _, text in d.messages)
 
 
+def _engage(params=P, n=40):
+    """The companion's own engagement: hold, stream, request offboard at 0.5 s, the vehicle obeys."""
+    state = initial_state()
+    asked = False
+    for k in range(n):
+        state, dec = engage_step(state, EngageInputs(round(k * DT, 10), True, OFFB if asked else HOLD), params)
+        asked = asked or dec.request is Request.OFFBOARD
+    return state
+
+
 def _tracking_state():
-    trace, state = run(lambda k, t: (True, OFFB), n=30)  # restart in offboard: tracks at 0.5
-    assert state.phase == "tracking"
+    state = _engage(n=30)   # requested at 0.5 s, tracking from 0.52 s
+    assert state.phase is Phase.TRACKING and state.engaged
     return state
 
 
@@ -112,14 +125,14 @@ def test_target_lost_keeps_then_hovers_then_requests_hold_once_and_reengages():
         if item is None:
             break
         state, dec = engage_step(state, EngageInputs(t, *item), P)
-        out.append((t, state.phase, dec))
+        out.append((t, state.phase.value, dec))
         k += 1
-    keep = [t for t, _, d in out if d.setpoint == "keep"]
+    keep = [t for t, _, d in out if d.setpoint.value == "keep"]
     assert keep[0] == pytest.approx(1.0) and keep[-1] == pytest.approx(1.28)  # lost_keep = 0.3 s
     assert first_time(out, "lost_hover") == pytest.approx(1.30)
     assert [t for t, _, d in out for _, text in d.messages if text == "target lost: level hover"] == [pytest.approx(1.30)]
     assert requests(out)[0] == (pytest.approx(4.0), "hold")  # lost_hold = 3 s after the loss
-    assert all(d.setpoint == "hover" for t, _, d in out if 1.3 <= t < 5.0)
+    assert all(d.setpoint.value == "hover" for t, _, d in out if 1.3 <= t < 5.0)
     # markers back at 5.0 with the vehicle in hold: stream again, re-request offboard 0.5 s later
     assert first_time(out, "streaming") == pytest.approx(5.0)
     assert requests(out) == [(pytest.approx(4.0), "hold"), (pytest.approx(5.5), "offboard")]
@@ -132,8 +145,8 @@ def test_markers_back_within_lost_keep_resume_tracking_without_reset():
     for t, vis in seq:
         state, dec = engage_step(state, EngageInputs(t, vis, OFFB), P)
         decs.append(dec)
-    assert [d.setpoint for d in decs] == ["keep", "keep", "track"]
-    assert state.phase == "tracking" and not decs[-1].reset_controller
+    assert [d.setpoint.value for d in decs] == ["keep", "keep", "track"]
+    assert state.phase.value == "tracking" and not decs[-1].reset_controller
 
 
 def test_pilot_takeover_stops_commanding_for_good_and_never_requests():
@@ -144,25 +157,57 @@ def test_pilot_takeover_stops_commanding_for_good_and_never_requests():
         view = POSCTL if k < 150 else HOLD   # pilot flies, then parks it in hold
         vis = k % 40 > 5                     # markers come and go
         state, dec = engage_step(state, EngageInputs(t, vis, view), P)
-        trace.append((t, state.phase, dec))
+        trace.append((t, state.phase.value, dec))
     assert trace[0][1] == "pilot"
     assert {ph for _, ph, _ in trace} == {"pilot"}
     assert requests(trace) == []
-    assert {d.setpoint for _, _, d in trace} == {"hover"}
-    # the pilot hands it back by selecting offboard: tracking resumes (fresh controller)
-    state, dec = engage_step(state, EngageInputs(7.0, True, OFFB), P)
-    assert state.phase == "tracking" and dec.setpoint == "track" and dec.reset_controller
+    assert {d.setpoint.value for _, _, d in trace} == {"hover"}
+    # the pilot selects offboard: not the companion's request, so it asks for hold and does not fly
+    s2, dec = engage_step(state, EngageInputs(7.0, True, OFFB), P)
+    assert s2.phase is Phase.PILOT and dec.request is Request.HOLD and dec.setpoint is SetpointKind.HOVER
+    # ... unless --allow-external-offboard: then tracking resumes (fresh controller)
+    s3, dec = engage_step(state, EngageInputs(7.0, True, OFFB), replace(P, allow_external_offboard=True))
+    assert s3.phase is Phase.TRACKING and dec.setpoint is SetpointKind.TRACK and dec.reset_controller
 
 
-def test_restart_with_vehicle_in_offboard_takes_over_without_request():
-    trace, state = run(lambda k, t: (True, OFFB), n=40)
+def test_restart_with_vehicle_in_offboard_takes_over_only_when_allowed():
+    trace, state = run(lambda k, t: (True, OFFB), params=replace(P, allow_external_offboard=True), n=40)
     assert requests(trace) == []
     assert first_time(trace, "tracking") == pytest.approx(0.5)
+    # by default: a vehicle already in offboard is handed to hold at the first frame, never tracked
+    trace, state = run(lambda k, t: (True, OFFB), n=200)
+    assert requests(trace) == [(0.0, "hold"), (2.0, "hold"), (4.0, "hold"), (6.0, "hold"), (8.0, "hold"),
+                               (pytest.approx(10.0), "hold"), (pytest.approx(12.0), "hold"),
+                               (pytest.approx(14.0), "hold"), (pytest.approx(16.0), "hold"),
+                               (pytest.approx(18.0), "hold")][:len(requests(trace))]
+    assert {ph for _, ph, _ in trace} == {"pilot"}
+    assert {d.setpoint for _, _, d in trace} == {SetpointKind.HOVER}
+
+
+def test_external_offboard_while_streaming_requests_hold_at_once_and_never_tracks():
+    """A GCS switches to OFFBOARD 0.2 s into the stream (before the companion's own request at 0.5 s)."""
+    def script(k, t):
+        return True, (OFFB if k >= 10 else HOLD)
+    trace, state = run(script, n=100)
+    assert trace[9][1] == "streaming" and trace[10][1] == "pilot"
+    assert requests(trace)[0] == (pytest.approx(0.2), "hold")      # at the first frame that shows it
+    assert all(r == "hold" for _, r in requests(trace))             # never offboard
+    assert {d.setpoint for _, _, d in trace} == {SetpointKind.HOVER}
+    assert sum("without the companion's request" in text for _, _, d in trace for _, text in d.messages) == 1
+    # the vehicle obeys (hold), the GCS switches to OFFBOARD again: refused again, with a new message
+    for k, view in enumerate([HOLD] * 5 + [OFFB]):
+        state, dec = engage_step(state, EngageInputs(3.0 + k * DT, True, view), P)
+    assert state.phase is Phase.PILOT and dec.request is Request.HOLD and dec.messages
+
+
+def test_external_offboard_in_a_dry_run_is_never_flown_nor_answered():
+    trace, state = run(lambda k, t: (True, OFFB if k >= 10 else HOLD), params=replace(P, dry_run=True), n=100)
+    assert requests(trace) == [] and not any(d.transmit for _, _, d in trace)
 
 
 def test_does_not_engage_while_a_pilot_flies_another_mode():
     trace, state = run(lambda k, t: (True, POSCTL), n=200)
-    assert requests(trace) == [] and state.phase == "waiting"
+    assert requests(trace) == [] and state.phase.value == "waiting"
     assert "POSCTL" in trace[-1][2].waiting_for
 
 
@@ -179,16 +224,112 @@ def test_waits_for_heartbeat_and_markers_and_says_so():
 def test_dry_run_never_requests_and_tracks():
     trace, state = run(lambda k, t: (k < 100 or k > 150, HOLD), params=EngageParams(dry_run=True), n=200)
     assert requests(trace) == []
-    assert state.phase == "dry_run" and first_time(trace, "dry_run") == pytest.approx(0.5)
-    sps = [d.setpoint for t, _, d in trace]
+    assert state.phase.value == "dry_run" and first_time(trace, "dry_run") == pytest.approx(0.5)
+    sps = [d.setpoint.value for t, _, d in trace]
     assert sps[100:115] == ["keep"] * 15 and sps[115] == "hover"
     assert trace[151][2].reset_controller
+    # nothing of a dry run is transmitted, in any phase, whatever the vehicle does
+    assert not any(d.transmit for _, _, d in trace)
+    trace, _ = run(lambda k, t: (k % 7 != 0, OFFB if k % 50 > 25 else POSCTL), params=EngageParams(dry_run=True),
+                   n=200)
+    assert requests(trace) == [] and not any(d.transmit for _, _, d in trace)
+    # a live run transmits every frame's setpoint (lockstep)
+    trace, _ = run(lambda k, t: (True, HOLD), n=50)
+    assert all(d.transmit for _, _, d in trace)
+
+
+LOST = VehicleView(connected=False)
+
+
+def _outage(state, t0, n_lost, back, params=P):
+    """n_lost frames without a link from t0, then one frame with the vehicle view ``back``."""
+    t = t0
+    for k in range(n_lost):
+        t = round(t0 + k * DT, 10)
+        state, dec = engage_step(state, EngageInputs(t, True, LOST), params)
+        assert dec.request is None
+    return engage_step(state, EngageInputs(round(t + DT, 10), True, back), params)
+
+
+def test_link_outage_then_offboard_loss_failsafe_reengages_with_a_statustext():
+    state = _tracking_state()
+    state, dec = _outage(state, 1.0, 200, HOLD)   # 1.0..4.98 s without heartbeat; back at 5.0 s in hold
+    assert state.phase is Phase.STREAMING and state.reengages == 1 and not state.engaged
+    assert [text for _, text in dec.messages] == ["link back, vehicle in AUTO.LOITER: re-engaging (1/3)"]
+    # then the ordinary sequence: stream engage_after, request offboard, track
+    t = 5.02
+    reqs = []
+    for k in range(40):
+        view = OFFB if reqs else HOLD
+        state, dec = engage_step(state, EngageInputs(round(t + k * DT, 10), True, view), P)
+        if dec.request:
+            reqs.append((round(t + k * DT, 10), dec.request))
+    assert reqs == [(pytest.approx(5.5), Request.OFFBOARD)]   # streaming from 5.0 s + engage_after
+    assert state.phase is Phase.TRACKING and state.engaged
+
+
+def test_reengagement_is_bounded_by_reengage_max():
+    params = replace(P, reengage_max=2)
+    state = _engage(params)
+    t = 1.0
+    for n in (1, 2):
+        state, dec = _outage(state, t, 10, HOLD, params)
+        assert state.phase is Phase.STREAMING and state.reengages == n
+        t += 0.22
+        asked = False
+        for k in range(60):
+            state, d = engage_step(state, EngageInputs(round(t + k * DT, 10), True, OFFB if asked else HOLD), params)
+            asked = asked or d.request is Request.OFFBOARD
+        assert state.phase is Phase.TRACKING
+        t += 1.2
+    state, dec = _outage(state, t, 10, HOLD, params)
+    assert state.phase is Phase.PILOT and dec.request is None
+    assert "re-engage limit 2 reached" in dec.messages[0][1]
+    with pytest.raises(ValueError):
+        EngageParams(reengage_max=-1)
+
+
+def test_short_outage_with_the_vehicle_still_in_offboard_keeps_tracking():
+    state = _tracking_state()
+    state, dec = _outage(state, 1.0, 20, OFFB)
+    assert state.phase is Phase.TRACKING and dec.setpoint is SetpointKind.TRACK and state.reengages == 0
+    assert not state.link_lost_engaged
+
+
+def test_no_reengagement_after_a_mode_change_seen_on_a_healthy_link():
+    state = _tracking_state()
+    state, dec = engage_step(state, EngageInputs(1.0, True, HOLD), P)   # GCS selects hold, link up
+    assert state.phase is Phase.PILOT
+    state, dec = _outage(state, 1.02, 200, HOLD)                          # a later outage changes nothing
+    assert state.phase is Phase.PILOT and dec.request is None and state.reengages == 0
+    # nor after an outage when the vehicle comes back in a pilot mode (not the failsafe's hold)
+    state = _tracking_state()
+    state, dec = _outage(state, 1.0, 200, POSCTL)
+    assert state.phase is Phase.PILOT and dec.request is None and state.reengages == 0
+    # nor an outage while not engaged (streaming before the request)
+    trace, state = run(lambda k, t: (True, HOLD), n=10)
+    state, dec = _outage(state, 0.2, 200, HOLD)
+    assert state.reengages == 0 and not any("re-engaging" in text for _, text in dec.messages)
+
+
+def test_severity_and_result_values_are_pymavlinks():
+    from flightcore import mavlink_env
+
+    mavlink_env.configure()
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    from companion.engage import MavResult, Severity
+
+    for sev in Severity:
+        assert getattr(m, f"MAV_SEVERITY_{sev.name}") == sev.value
+    for res in MavResult:
+        assert getattr(m, f"MAV_RESULT_{res.name}") == res.value
 
 
 def test_disarmed_vehicle_is_armed_only_with_arm_flag():
-    disarmed = VehicleView(True, "hold", "AUTO.LOITER", armed=False)
+    disarmed = VehicleView(True, VehicleMode.HOLD, "AUTO.LOITER", armed=False)
     trace, state = run(lambda k, t: (True, disarmed), n=200)
-    assert requests(trace) == [] and state.phase == "streaming"
+    assert requests(trace) == [] and state.phase.value == "streaming"
     assert sum("disarmed" in text for _, _, d in trace for _, text in d.messages) == 1
 
     armed_from = []
@@ -202,8 +343,8 @@ def test_disarmed_vehicle_is_armed_only_with_arm_flag():
         t = round(k * DT, 10)
         state, dec = engage_step(state, EngageInputs(t, *script(k, t)), EngageParams(arm=True))
         if dec.request:
-            reqs.append((t, dec.request))
-            if dec.request == "arm":
+            reqs.append((t, dec.request.value))
+            if dec.request is Request.ARM:
                 armed_from.append(t)
     assert reqs == [(0.5, "arm"), (0.52, "offboard")]
 
@@ -211,17 +352,17 @@ def test_disarmed_vehicle_is_armed_only_with_arm_flag():
 def test_abort_requests_hold_once_when_commanding_and_stays_aborted():
     state = _tracking_state()
     state, dec = engage_step(state, EngageInputs(1.0, True, OFFB, "tilt limit exceeded"), P)
-    assert state.phase == "aborted" and dec.request == "hold" and dec.setpoint == "hover"
+    assert state.phase.value == "aborted" and dec.request is Request.HOLD and dec.setpoint is SetpointKind.HOVER
     for k in range(1, 50):
         state, dec = engage_step(state, EngageInputs(1.0 + k * DT, True, OFFB, "tilt limit exceeded"), P)
-        assert dec.request is None and state.phase == "aborted"
+        assert dec.request is None and state.phase.value == "aborted"
     # an abort before engaging (ArduPilot GUID_OPTIONS refusal) never requests anything
     trace, state = run(lambda k, t: (True, HOLD, "GUID_OPTIONS bit 3 off"), n=100)
-    assert requests(trace) == [] and state.phase == "aborted"
+    assert requests(trace) == [] and state.phase.value == "aborted"
 
 
 def test_state_index_matches_wire_enum():
     for i, name in enumerate(COMPANION_STATES):
-        assert initial_state().__class__(phase=name).index == i
+        assert initial_state().__class__(phase=Phase(name)).index == i == Phase(name).index
     with pytest.raises(ValueError):
         EngageParams(lost_keep=2.0, lost_hold=1.0)

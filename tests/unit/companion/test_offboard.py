@@ -6,6 +6,7 @@ import pytest
 
 from companion.offboard import (check_guided_options, classify_mode, load_signing_key, mode_command,
                                 parse_mavlink_url, personality_of)
+from companion.engage import Request, VehicleMode
 from flightcore.errors import ConfigError
 
 
@@ -25,20 +26,21 @@ def test_personality_from_heartbeat_autopilot_field():
     ("ardupilot", 9, "other", "LAND"),
 ])
 def test_classify_mode(personality, custom_mode, kind, name):
-    assert classify_mode(personality, custom_mode) == (kind, name)
+    assert classify_mode(personality, custom_mode) == (VehicleMode(kind), name)
 
 
 def test_mode_commands_round_trip_through_the_heartbeat_encoding():
     # what we request is what the heartbeat then reports
-    for pers, which in (("px4", "offboard"), ("px4", "hold"), ("ardupilot", "offboard"), ("ardupilot", "hold")):
+    for pers, which in (("px4", Request.OFFBOARD), ("px4", Request.HOLD), ("ardupilot", Request.OFFBOARD),
+                        ("ardupilot", Request.HOLD)):
         p1, p2, p3 = mode_command(pers, which, armed=True)
         assert p1 == 129.0                                   # CUSTOM_MODE_ENABLED | SAFETY_ARMED
         custom = int(p2) << 16 | int(p3) << 24 if pers == "px4" else int(p2)
-        assert classify_mode(pers, custom)[0] == which
-    assert mode_command("px4", "offboard", armed=False) == (1.0, 6.0, 0.0)
-    assert mode_command("ardupilot", "offboard", armed=False) == (1.0, 20.0, 0.0)
+        assert classify_mode(pers, custom)[0].value == which.value
+    assert mode_command("px4", Request.OFFBOARD, armed=False) == (1.0, 6.0, 0.0)
+    assert mode_command("ardupilot", Request.OFFBOARD, armed=False) == (1.0, 20.0, 0.0)
     with pytest.raises(ValueError):
-        mode_command("px4", "land", armed=True)
+        mode_command("px4", Request.ARM, armed=True)
 
 
 def test_parse_mavlink_url():
