@@ -1,4 +1,4 @@
-"""flightcore.mavlink_pack: frames byte-identical to pymavlink's, for every message packed there."""
+"""flightcore.mavlink.packing: frames byte-identical to pymavlink's, for every message packed there."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ mavlink_env.configure()
 
 from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: E402
 
-from flightcore.mavlink_pack import MessagePacker, x25_crc  # noqa: E402
+from flightcore.mavlink.packing import MessagePacker, x25_crc  # noqa: E402
 
 
 class _Sink:
@@ -108,7 +108,7 @@ def test_crc_matches_the_mavlink_check_value():
 @pytest.mark.parametrize("cls", [M.MAVLink_attitude_message, M.MAVLink_local_position_ned_message,
                                  M.MAVLink_heartbeat_message, M.MAVLink_command_ack_message])
 def test_decoder_returns_what_pymavlink_parses(cls):
-    from flightcore.mavlink_pack import MessageDecoder
+    from flightcore.mavlink.packing import MessageDecoder
 
     rng = random.Random(3)
     dec = MessageDecoder(cls)
@@ -131,7 +131,7 @@ def test_decoder_returns_what_pymavlink_parses(cls):
 
 
 def test_decoder_rejects_bad_crc_length_and_id():
-    from flightcore.mavlink_pack import MessageDecoder
+    from flightcore.mavlink.packing import MessageDecoder
 
     dec = MessageDecoder(M.MAVLink_attitude_message)
     buf = bytearray(_reference(M.MAVLink_attitude_message(20, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6), 1, 1, 1))
