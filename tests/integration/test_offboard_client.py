@@ -508,14 +508,14 @@ def test_link_loss_is_reported_and_a_failed_connection_is_reopened():
         def broken():
             raise OSError("device unplugged")
 
-        client._conn.recv = broken                       # the link fails under us (both read paths)
+        client.link.transport.recv = broken              # the link fails under us
         client.poll()
-        assert client._conn is None
+        assert not client.link.is_open
         client.poll()                                    # not yet: reopen_after_s of wall time
-        assert client._conn is None
+        assert not client.link.is_open
         clock.t += 1.0
         client.poll()
-        assert client._conn is not None
+        assert client.link.is_open
         ap.conn.close()                                  # a fresh autopilot socket finds the reopened port
         ap = ScriptedAutopilot(port, "px4", mode=PX4_OFFBOARD)
         assert heartbeat_seen() and client.view().mode is VehicleMode.OFFBOARD
@@ -540,3 +540,54 @@ def test_arm_flag_arms_a_disarmed_vehicle_before_requesting_offboard(scenario, v
     # frame 25: arm (400, param1 = 1); the ACK + armed heartbeat arrive before frame 26: offboard
     assert cmds[:2] == [(25, 400, 1.0), (26, 176, 129.0)]
     assert ap.armed and ap.ibvs[39 * DT_MS]["state"] == STATE["tracking"]
+
+
+def test_junk_from_another_local_port_does_not_move_the_setpoint_stream(scenario, views, tmp_path):
+    """Reply-address hijack: datagrams from another local port right after the autopilot's
+    telemetry of each tick (a corrupt ATTITUDE stamped at the tick, random bytes, a CRC-valid
+    ATTITUDE from another component, one with the autopilot's ids) must not move the companion's
+    reply address. The old companion (pymavlink udpin: the last sender wins) sent the frame's
+    setpoint to the stranger."""
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    sc = scenario
+    seen, _, intr = views
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    comp = Companion(sc, port, tmp_path)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind(("127.0.0.1", 0))
+    stranger.setblocking(False)
+    rng = np.random.default_rng(7)
+
+    def frame_of(t_ms, compid):
+        mav = M.MAVLink(None, 1, compid)
+        return bytes(M.MAVLink_attitude_message(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav))
+
+    try:
+        ap.wait_companion()
+        ap.steps(comp.source, seen, intr, 5)
+        for i in range(40):
+            t_ms = ap.k * DT_MS
+            ap.mav.attitude_send(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            ap.mav.local_position_ned_send(t_ms, 0.0, 0.0, -2.5, 0.0, 0.0, 0.0)
+            corrupt = bytearray(frame_of(t_ms, 1))
+            corrupt[-1] ^= 0xFF                               # CRC broken
+            junk = [bytes(corrupt), rng.integers(0, 256, 40, dtype=np.uint8).tobytes(),
+                    frame_of(t_ms, 77), frame_of(t_ms, 1)]     # valid, but not from the bound autopilot
+            stranger.sendto(junk[i % len(junk)], ("127.0.0.1", port))
+            comp.source.put(Frame(ap.k, t_ms * 1000, seen, intr, time.monotonic()))
+            assert ap.pump(3.0, until_stamp=t_ms), f"the setpoint of {t_ms} ms did not reach the autopilot"
+            ap.k += 1
+        comp.finish(ap)
+        leaked = []
+        while True:
+            try:
+                leaked.append(stranger.recv(65535))
+            except BlockingIOError:
+                break
+    finally:
+        stranger.close()
+        ap.close()
+    assert sorted(ap.setpoints) == [k * DT_MS for k in range(45)]
+    assert leaked == []

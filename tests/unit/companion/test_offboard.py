@@ -44,10 +44,16 @@ def test_mode_commands_round_trip_through_the_heartbeat_encoding():
 
 
 def test_parse_mavlink_url():
-    assert parse_mavlink_url("udpin:0.0.0.0:14540") == ("udpin:0.0.0.0:14540", {})
-    assert parse_mavlink_url("serial:/dev/ttyACM0:921600") == ("/dev/ttyACM0", {"baud": 921600})
-    assert parse_mavlink_url("serial:/dev/serial/by-id/usb-PX4:57600") == ("/dev/serial/by-id/usb-PX4", {"baud": 57600})
-    for bad in ("serial:/dev/ttyACM0", "serial::57600", "serial:/dev/ttyS0:fast", "14540", ""):
+    u = parse_mavlink_url("udpin:0.0.0.0:14540")
+    assert (u.kind.value, u.host, u.port) == ("udpin", "0.0.0.0", 14540)
+    u = parse_mavlink_url("serial:/dev/ttyACM0:921600")
+    assert (u.kind.value, u.device, u.baud) == ("serial", "/dev/ttyACM0", 921600)
+    u = parse_mavlink_url("serial:/dev/serial/by-id/usb-PX4:57600")
+    assert (u.device, u.baud) == ("/dev/serial/by-id/usb-PX4", 57600)
+    assert parse_mavlink_url("tcp:127.0.0.1:5760").port == 5760
+    for bad in ("serial:/dev/ttyACM0", "serial::57600", "serial:/dev/ttyS0:fast", "14540", "",
+                "udpin:127.0.0.1:99999", "udpin:127.0.0.1:0", "udpout:127.0.0.1", "tcpin:0.0.0.0:5760",
+                "udpin:192.0.2.1:14540"):   # a udpin address that is not this machine's
         with pytest.raises(ConfigError) as info:
             parse_mavlink_url(bad)
         assert repr(bad) in str(info.value)
