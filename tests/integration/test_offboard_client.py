@@ -591,3 +591,45 @@ def test_junk_from_another_local_port_does_not_move_the_setpoint_stream(scenario
         ap.close()
     assert sorted(ap.setpoints) == [k * DT_MS for k in range(45)]
     assert leaked == []
+
+
+class ExplodingCamera(QueueSource):
+    """A camera whose driver fails with an unexpected error at the first read."""
+
+    def read(self, timeout_s):
+        raise RuntimeError("driver exploded")
+
+
+def test_any_failure_closes_everything_and_the_log_says_why(scenario, tmp_path):
+    """run() unwinds one ExitStack: after an unexpected exception the MAVLink port is free again,
+    the tlog is closed and companion.log ends with the reason (the old companion logged
+    "companion finished: " with an empty reason)."""
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    cam = ExplodingCamera("exploding", clock="autopilot")
+    opts = CompanionOptions(scenario=scenario, mavlink=f"udpin:127.0.0.1:{port}", out=tmp_path,
+                            heartbeat_timeout_s=10.0)
+    errors = []
+
+    def go():
+        try:
+            run(opts, camera=cam, target=FlatTarget())
+        except BaseException as exc:
+            errors.append(exc)
+
+    th = threading.Thread(target=go, daemon=True)
+    th.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while th.is_alive() and time.monotonic() < deadline:
+            ap.heartbeat()
+            ap.pump(0.05)
+        th.join(1.0)
+    finally:
+        ap.close()
+    assert not th.is_alive() and len(errors) == 1 and isinstance(errors[0], RuntimeError)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", port))           # the companion's socket is closed
+    last = (tmp_path / "companion.log").read_text().strip().splitlines()[-1]
+    assert "companion finished: error: RuntimeError: driver exploded" in last
+    assert (tmp_path / "companion.tlog").stat().st_size > 0
