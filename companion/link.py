@@ -37,7 +37,7 @@ from typing import Any, Callable
 
 from flightcore import wire
 from flightcore.errors import ConfigError, LinkTimeout
-from flightcore.mavlink.framing import FrameStats, dialect_crc_extras, iter_frames
+from flightcore.mavlink.framing import FrameStats, crc_ok, dialect_crc_extras, iter_frames
 from flightcore.mavlink.signing import frame_signing_timestamp, signature_ok
 from flightcore.mavlink.transport import LinkKind, LinkUrl, UdpTransport, parse_link_url
 
@@ -98,8 +98,11 @@ class AutopilotFrameValidator:
         self._newest: dict[tuple[int, int, int], int] = {}
 
     def __call__(self, data: bytes) -> bool:
-        for fr in iter_frames(data, None, self._crc):
+        for fr in iter_frames(data):   # ids first: no CRC over the frames of other components
             if (fr.sysid, fr.compid) != self.source:
+                continue
+            extra = self._crc.get(fr.msgid)
+            if extra is None or not crc_ok(fr, extra):
                 continue
             if self.key is None:
                 return True
