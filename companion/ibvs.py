@@ -9,7 +9,7 @@ Frames: NED inertial, body FRD, virtual frame = yaw-only rotation of NED at the 
 (x_v north-ish along the vehicle heading, y_v right, z_v down). sk(psi_dot e3) x =
 [-psi_dot x2, psi_dot x1, 0].
 
-Equations of the paper implemented here (typos corrected as in reference §2.3):
+Equations of the paper implemented here (typos corrected as listed in docs/notation.md, "Deviations"):
 
 * Eq. (18): e = zeta_d - zeta, zeta_d = [0, 0, 1, 0]                       :func:`servo_error`
 * Eq. (19): e_dot from the relative motion (analytic, no differentiation)   :func:`servo_error_rate`
@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from flightcore.config import OuterLoop, VehicleParams
 from flightcore.frames import wrap_angle
 from flightcore.sliding_mode import LAWS, channel_law
+from flightcore.state import AttitudeThrustSetpoint
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ class RelativeMotion:
     v_virtual : v_v = R_psi^T d_dot, vehicle velocity [m/s].
     kappa : kappa_v = R_psi^T p_dot_I, target velocity [m/s].
     kappa_dot : d/dt (R_psi^T p_dot_I) = R_psi^T p_ddot_I - sk(psi_dot e3) kappa_v [m/s^2]
-        (reference §2.3 note).
+        (docs/notation.md, "Deviations").
     kappa_psi, kappa_psi_dot : target yaw rate [rad/s] and its derivative [rad/s^2].
     psi_dot : vehicle yaw rate (Euler rate) [rad/s]; psi : vehicle yaw [rad].
 
@@ -114,7 +115,7 @@ def relative_motion_truth(vel_ned: Vec3, yaw: float, yaw_rate: float, target_vel
 
     kappa = to_virtual(target_vel_ned)
     acc = to_virtual(target_acc_ned)
-    # d/dt (R_psi^T p_dot_I) = R_psi^T p_ddot_I - sk(psi_dot e3) kappa (reference §2.3 note)
+    # d/dt (R_psi^T p_dot_I) = R_psi^T p_ddot_I - sk(psi_dot e3) kappa (docs/notation.md, "Deviations")
     kappa_dot = (acc[0] + yaw_rate * kappa[1], acc[1] - yaw_rate * kappa[0], acc[2])
     return RelativeMotion(v_virtual=to_virtual(vel_ned), kappa=kappa, kappa_dot=kappa_dot,
                           kappa_psi=target_yaw_rate, kappa_psi_dot=target_yaw_acc,
@@ -181,6 +182,11 @@ class OuterOutput:
     accel_virtual: Vec3
     f_virtual: Vec3
     saturated: bool
+
+    @property
+    def setpoint(self) -> AttitudeThrustSetpoint:
+        """The attitude + thrust command of this step (before the companion's safety limits)."""
+        return AttitudeThrustSetpoint(self.roll_d, self.pitch_d, self.yaw_d, self.thrust)
 
 
 def servo_error(zeta: Vec4) -> Vec4:
@@ -253,7 +259,7 @@ def outer_loop(zeta: Vec4, motion: RelativeMotion, state: OuterState, outer: Out
 
     r = motion.psi_dot
     v, kap, kap_dot = motion.v_virtual, motion.kappa, motion.kappa_dot
-    # Eq. (25), psi row first. Deviation: no 1/z_d on kappa_psi_dot (typo, reference §2.3).
+    # Eq. (25), psi row first. Deviation: no 1/z_d on kappa_psi_dot (typo, docs/notation.md "Deviations").
     psi_ddot = motion.kappa_psi_dot - iota[3] + u_a[3]
     # Deviation (physics wins): no yaw acceleration beyond what the torque limit gives,
     # torque_max / J_zz (0.42 rad/s^2 for the paper's vehicle); also used in the x, y rows.
@@ -276,7 +282,7 @@ def outer_loop(zeta: Vec4, motion: RelativeMotion, state: OuterState, outer: Out
     if thrust_reading == "projection":
         cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
         # Eq. (30): T = e3^T R_thetaphi^T (m g e3 - f_v); R_thetaphi e3 = [c_phi s_theta, -s_phi, c_phi c_theta]
-        # (deviation: the printed R_phitheta must be R_thetaphi^T, reference §2.3)
+        # (deviation: the printed R_phitheta must be R_thetaphi^T, docs/notation.md "Deviations")
         thrust_raw = cr * sp * Fx - sr * Fy + cr * cp * Fz
     else:
         thrust_raw = t_norm  # documented alternative to Eq. (30)

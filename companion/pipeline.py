@@ -42,7 +42,7 @@ from companion.camera_sources import CameraSource, Frame
 from companion.estimator import EstimatorState, estimator_step
 from companion.features import Features, compute_features, epsilon_desired
 from companion.ibvs import OuterOutput, RelativeMotion, initial_outer_state, outer_loop, relative_motion_truth
-from companion.setpoint import apply_safety_limits, attitude_quaternion, thrust_normalised
+from companion.setpoint import attitude_quaternion, limit_setpoint, thrust_normalised
 from companion.target_feed import TargetFeed
 
 log = logging.getLogger(__name__)
@@ -370,9 +370,7 @@ class Companion:
                 out, self.outer_state = outer_loop(m.features.zeta, m.motion, self.outer_state, sc.outer, sc.vehicle,
                                                    m.roll, m.pitch, m.dt)
                 self.zeta_ddot_model = tuple(-x for x in out.e_ddot_cmd)
-                r_d, p_d, thrust, _limited = apply_safety_limits(out.roll_d, out.pitch_d, out.thrust,
-                                                                 sc.companion, sc.vehicle)
-                sp = AttitudeThrustSetpoint(r_d, p_d, out.yaw_d, thrust)
+                sp, _limited = limit_setpoint(out.setpoint, sc.companion, sc.vehicle)
                 self.last_kappa = (*m.motion.kappa, m.motion.kappa_psi)
             except (ValueError, FrameError) as exc:
                 # A law that cannot produce a finite command is an abort: hover now, hold next frame.

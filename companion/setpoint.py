@@ -2,7 +2,7 @@
 
 * attitude: ZYX Euler (roll_d, pitch_d, yaw_d) -> scalar-first quaternion (w, x, y, z) of the
   rotation NED -> body FRD (MAVLink's attitude convention), via flightcore.frames.
-* thrust: newtons -> [0, 1]. "linear": T / thrust_max (our SITL autopilot, DESIGN §4);
+* thrust: newtons -> [0, 1]. "linear": T / thrust_max (our SITL autopilot, docs/wire.md §5.2);
   "hover": hover_thrust T / (m g), anchored at the vehicle's normalised hover thrust (PX4's
   MPC_THR_HOVER semantics) for real vehicles. :func:`thrust_newtons` is the inverse.
 * safety limits: roll and pitch each clipped to +-companion.tilt_max, thrust to
@@ -18,6 +18,7 @@ import math
 
 from flightcore.config import CompanionParams, VehicleParams
 from flightcore.frames import quat_from_euler
+from flightcore.state import AttitudeThrustSetpoint
 
 log = logging.getLogger(__name__)
 
@@ -85,3 +86,10 @@ def apply_safety_limits(roll_d: float, pitch_d: float, thrust_N: float, companio
     if limited:
         log.debug("safety limits: roll %.3f->%.3f, pitch %.3f->%.3f, thrust %.2f->%.2f N", r, r2, p, p2, t, t2)
     return r2, p2, t2, limited
+
+
+def limit_setpoint(sp: AttitudeThrustSetpoint, companion: CompanionParams,
+                   vehicle: VehicleParams) -> tuple[AttitudeThrustSetpoint, bool]:
+    """:func:`apply_safety_limits` on a setpoint (yaw passes unchanged); (limited setpoint, limited)."""
+    r, p, t, limited = apply_safety_limits(sp.roll_rad, sp.pitch_rad, sp.thrust_n, companion, vehicle)
+    return AttitudeThrustSetpoint(r, p, sp.yaw_rad, t), limited

@@ -16,7 +16,7 @@ def test_personality_from_heartbeat_autopilot_field():
 
 @pytest.mark.parametrize("personality, custom_mode, kind, name", [
     ("px4", 393216, "offboard", "OFFBOARD"),            # 6 << 16
-    ("px4", 50593792, "hold", "AUTO.LOITER"),           # 4 << 16 | 3 << 24 (reference §2.1)
+    ("px4", 50593792, "hold", "AUTO.LOITER"),           # 4 << 16 | 3 << 24 (docs/wire.md §5.1)
     ("px4", 3 << 16, "other", "POSCTL"),
     ("px4", 4 << 16 | 5 << 24, "other", "AUTO.RTL"),
     ("ardupilot", 20, "offboard", "GUIDED_NOGPS"),

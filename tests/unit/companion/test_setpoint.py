@@ -7,7 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from companion.setpoint import apply_safety_limits, attitude_quaternion, thrust_newtons, thrust_normalised
+from companion.setpoint import (apply_safety_limits, attitude_quaternion, limit_setpoint, thrust_newtons,
+                               thrust_normalised)
+from flightcore.state import AttitudeThrustSetpoint
 from flightcore.config import Scenario
 from flightcore.frames import euler_from_quat, quat_to_matrix, rotation_matrix
 
@@ -58,3 +60,13 @@ def test_safety_limits():
     assert apply_safety_limits(0.0, 0.0, -1.0, COMP, VEH) == (0.0, 0.0, 0.0, True)
     with pytest.raises(ValueError, match="roll_d"):
         apply_safety_limits(float("inf"), 0.0, 10.0, COMP, VEH)
+
+
+def test_limit_setpoint_clips_roll_pitch_thrust_and_keeps_yaw():
+    from flightcore.config import CompanionParams, VehicleParams
+
+    c, v = CompanionParams(), VehicleParams()
+    sp, limited = limit_setpoint(AttitudeThrustSetpoint(0.9, -0.7, 2.5, v.thrust_max + 3.0), c, v)
+    assert limited and sp == AttitudeThrustSetpoint(c.tilt_max, -c.tilt_max, 2.5, v.thrust_max)
+    same = AttitudeThrustSetpoint(0.1, -0.2, -1.0, 5.0)
+    assert limit_setpoint(same, c, v) == (same, False)
