@@ -176,10 +176,8 @@ def test_restart_with_vehicle_in_offboard_takes_over_only_when_allowed():
     assert first_time(trace, "tracking") == pytest.approx(0.5)
     # by default: a vehicle already in offboard is handed to hold at the first frame, never tracked
     trace, state = run(lambda k, t: (True, OFFB), n=200)
-    assert requests(trace) == [(0.0, "hold"), (2.0, "hold"), (4.0, "hold"), (6.0, "hold"), (8.0, "hold"),
-                               (pytest.approx(10.0), "hold"), (pytest.approx(12.0), "hold"),
-                               (pytest.approx(14.0), "hold"), (pytest.approx(16.0), "hold"),
-                               (pytest.approx(18.0), "hold")][:len(requests(trace))]
+    # (4 s of frames; repeated every confirm_timeout = 2 s while the vehicle stays in offboard)
+    assert requests(trace) == [(0.0, "hold"), (pytest.approx(2.0), "hold")]
     assert {ph for _, ph, _ in trace} == {"pilot"}
     assert {d.setpoint for _, _, d in trace} == {SetpointKind.HOVER}
 
