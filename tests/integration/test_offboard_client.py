@@ -633,3 +633,46 @@ def test_any_failure_closes_everything_and_the_log_says_why(scenario, tmp_path):
     last = (tmp_path / "companion.log").read_text().strip().splitlines()[-1]
     assert "companion finished: error: RuntimeError: driver exploded" in last
     assert (tmp_path / "companion.tlog").stat().st_size > 0
+
+
+def test_tcp_link_goes_through_mavutil_with_the_layers_sender():
+    """tcp:/serial: keep pymavlink's mavutil for the connection; the frames are still the
+    layer's (sequence numbers counting up, byte-identical SET_ATTITUDE_TARGET)."""
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from companion.offboard import LinkConfig, OffboardClient
+
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    client = OffboardClient(LinkConfig(url=f"tcp:127.0.0.1:{port}")).open()
+    conn, _ = srv.accept()
+    conn.settimeout(5.0)
+    try:
+        ap = M.MAVLink(None, 1, 1)
+        conn.sendall(bytes(M.MAVLink_heartbeat_message(2, 12, 129, 4 << 16 | 3 << 24, 4, 3).pack(ap)))
+        deadline = time.monotonic() + 5.0
+        while client.heartbeat is None and time.monotonic() < deadline:
+            client.poll()
+            time.sleep(0.01)
+        assert client.personality == "px4" and client.mode() == (VehicleMode.HOLD, "AUTO.LOITER")
+        for k in range(3):
+            client.send_attitude_target(20 * k, (1.0, 0.0, 0.0, 0.0), 0.5)
+        parser = M.MAVLink(None, 255, 0)
+        got = []
+        while len([m for m in got if m.get_type() == "SET_ATTITUDE_TARGET"]) < 3:
+            got += parser.parse_buffer(conn.recv(4096)) or []
+        sps = [m for m in got if m.get_type() == "SET_ATTITUDE_TARGET"]
+        ref = M.MAVLink(None, 1, wire.COMPANION_COMPID)
+        for m in sps:
+            ref.seq = m.get_seq()
+            expect = M.MAVLink_set_attitude_target_message(m.time_boot_ms, 1, 1, 7, [1.0, 0.0, 0.0, 0.0],
+                                                            0.0, 0.0, 0.0, 0.5).pack(ref)
+            assert bytes(m.get_msgbuf()) == bytes(expect)
+        seqs = [m.get_seq() for m in got]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))   # one sequence across message types
+    finally:
+        client.close()
+        conn.close()
+        srv.close()
