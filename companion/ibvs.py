@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from flightcore.config import OuterLoop, VehicleParams
 from flightcore.frames import wrap_angle
 from flightcore.sliding_mode import LAWS, channel_law
+from flightcore.state import AttitudeThrustSetpoint
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +71,7 @@ class RelativeMotion:
     v_virtual : v_v = R_psi^T d_dot, vehicle velocity [m/s].
     kappa : kappa_v = R_psi^T p_dot_I, target velocity [m/s].
     kappa_dot : d/dt (R_psi^T p_dot_I) = R_psi^T p_ddot_I - sk(psi_dot e3) kappa_v [m/s^2]
-        (reference §2.3 note).
+        (docs/notation.md, "Deviations").
     kappa_psi, kappa_psi_dot : target yaw rate [rad/s] and its derivative [rad/s^2].
     psi_dot : vehicle yaw rate (Euler rate) [rad/s]; psi : vehicle yaw [rad].
 
@@ -181,6 +182,11 @@ class OuterOutput:
     accel_virtual: Vec3
     f_virtual: Vec3
     saturated: bool
+
+    @property
+    def setpoint(self) -> AttitudeThrustSetpoint:
+        """The attitude + thrust command of this step (before the companion's safety limits)."""
+        return AttitudeThrustSetpoint(self.roll_d, self.pitch_d, self.yaw_d, self.thrust)
 
 
 def servo_error(zeta: Vec4) -> Vec4:

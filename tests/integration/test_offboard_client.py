@@ -20,6 +20,7 @@ import pytest
 
 from companion.app import CompanionOptions, run
 from companion.camera_sources import Frame, QueueSource
+from companion.engage import VehicleMode
 from flightcore import wire
 from flightcore.config import load_scenario
 
@@ -136,13 +137,16 @@ class ScriptedAutopilot:
             self.mav.command_ack_send(m.command, 0, 0, 0, *src)
             self.heartbeat()
 
-    def pump(self, timeout_s: float = 0.0, until_stamp: int | None = None) -> bool:
+    def pump(self, timeout_s: float = 0.0, until_stamp: int | None = None, answered_by: str = "setpoint") -> bool:
+        """Handle what arrives for timeout_s, or until the frame stamped until_stamp [ms] is answered:
+        by its SET_ATTITUDE_TARGET (answered_by="setpoint") or its IBVS signals ("ibvs": a dry run)."""
         deadline = time.monotonic() + timeout_s
+        answers = self.setpoints if answered_by == "setpoint" else self.ibvs
         while True:
             m = self.conn.recv_match(blocking=False)
             if m is not None:
                 self._handle(m)
-                if until_stamp is not None and until_stamp in self.setpoints:
+                if until_stamp is not None and until_stamp in answers:
                     return True
                 continue
             if until_stamp is None and time.monotonic() >= deadline:
@@ -158,21 +162,21 @@ class ScriptedAutopilot:
             self.heartbeat()
             self.pump(0.1)
 
-    def step(self, source: QueueSource, image, intr, yaw: float = 0.0):
-        """Frame k: state stamped t_k, then the frame; wait for the setpoint stamped t_k."""
+    def step(self, source: QueueSource, image, intr, yaw: float = 0.0, answered_by: str = "setpoint"):
+        """Frame k: state stamped t_k, then the frame; wait for the setpoint (or IBVS) stamped t_k."""
         t_ms = self.k * DT_MS
         if self.k % 25 == 0:
             self.heartbeat()
         self.mav.attitude_send(t_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
         self.mav.local_position_ned_send(t_ms, 0.0, 0.0, -2.5, 0.0, 0.0, 0.0)
         source.put(Frame(self.k, t_ms * 1000, image, intr, time.monotonic()))
-        assert self.pump(5.0, until_stamp=t_ms), f"no setpoint stamped {t_ms} ms"
+        assert self.pump(5.0, until_stamp=t_ms, answered_by=answered_by), f"no {answered_by} stamped {t_ms} ms"
         self.k += 1
 
-    def steps(self, source: QueueSource, image, intr, n: int) -> None:
+    def steps(self, source: QueueSource, image, intr, n: int, answered_by: str = "setpoint") -> None:
         """n frames of the same image (see :meth:`step`)."""
         for _ in range(n):
-            self.step(source, image, intr)
+            self.step(source, image, intr, answered_by=answered_by)
 
     def modes_requested(self):
         return [(k, int(m.param2), int(m.param3)) for k, m in self.commands if m.command == 176]
@@ -359,9 +363,10 @@ def test_restarted_companion_takes_over_again(scenario, views, tmp_path):
         ap.steps(comp.source, seen, intr, 40)
         comp.finish(ap)
         assert ap.mode == PX4_OFFBOARD and len(ap.modes_requested()) == 1
-        # second companion on the same port, mid-flight: sees OFFBOARD, takes over without a request
+        # second companion on the same port, mid-flight, told to take over a vehicle in offboard
+        # (--allow-external-offboard): sees OFFBOARD, takes over without a request
         ap.companion_heartbeats = 0
-        comp = Companion(sc, port, tmp_path / "b")
+        comp = Companion(sc, port, tmp_path / "b", allow_external_offboard=True)
         ap.wait_companion()
         k0 = ap.k
         ap.steps(comp.source, seen, intr, 40)
@@ -409,6 +414,8 @@ def test_signed_link(scenario, views, tmp_path):
 
 
 def test_dry_run_computes_and_reports_but_never_commands(scenario, views, tmp_path):
+    """--dry-run puts no SET_ATTITUDE_TARGET on the wire, even when a GCS switches the vehicle to
+    OFFBOARD (the old companion streamed its setpoints, so the switch was granted and it flew)."""
     sc = scenario
     seen, _, intr = views
     port = free_udp_port()
@@ -416,13 +423,51 @@ def test_dry_run_computes_and_reports_but_never_commands(scenario, views, tmp_pa
     comp = Companion(sc, port, tmp_path, dry_run=True)
     try:
         ap.wait_companion()
-        ap.steps(comp.source, seen, intr, 60)
+        ap.steps(comp.source, seen, intr, 30, answered_by="ibvs")
+        ap.set_mode(PX4_OFFBOARD)            # a GCS selects OFFBOARD during the dry run
+        ap.steps(comp.source, seen, intr, 30, answered_by="ibvs")
+        summary = comp.finish(ap)
+    finally:
+        ap.close()
+    assert ap.commands == [] and ap.setpoints == {}
+    assert sorted(ap.ibvs) == [k * DT_MS for k in range(60)]
+    assert {ap.ibvs[k * DT_MS]["state"] for k in range(25, 60)} == {STATE["dry_run"]}
+    assert all(math.isfinite(ap.ibvs[k * DT_MS]["sigma_z"]) for k in range(25, 60))
+    # the withheld setpoints are in the signals: level hover (thrust m g) while streaming
+    assert ap.ibvs[10 * DT_MS]["thrust"] == pytest.approx(sc.vehicle.mass * sc.vehicle.gravity, rel=1e-6)
+    assert summary.setpoints == 0 and summary.withheld == 60
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "companion.tlog"))
+    sent = [m.get_type() for m in iter(log.recv_match, None) if m.get_srcComponent() == wire.COMPANION_COMPID]
+    assert "SET_ATTITUDE_TARGET" not in sent and sent.count("DEBUG_FLOAT_ARRAY") == 60
+    text = (tmp_path / "companion.log").read_text()
+    assert 1 <= text.count("dry run, not sent:") <= 2    # at most once per second of frame time
+
+
+def test_external_offboard_is_not_flown_hold_is_requested_at_once(scenario, views, tmp_path):
+    """A GCS switches to OFFBOARD while the companion streams before its own request (frame 10 of
+    25): the old companion took over at frame 25 and flew it; now it requests hold at frame 10."""
+    sc = scenario
+    seen, _, intr = views
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    comp = Companion(sc, port, tmp_path)
+    try:
+        ap.wait_companion()
+        ap.steps(comp.source, seen, intr, 10)
+        ap.set_mode(PX4_OFFBOARD)
+        ap.steps(comp.source, seen, intr, 50)
         comp.finish(ap)
     finally:
         ap.close()
-    assert ap.commands == [] and len(ap.setpoints) == 60
-    assert {ap.ibvs[k * DT_MS]["state"] for k in range(25, 60)} == {STATE["dry_run"]}
-    assert all(math.isfinite(ap.ibvs[k * DT_MS]["sigma_z"]) for k in range(25, 60))
+    assert ap.modes_requested() == [(10, 4, 3)] and ap.mode == PX4_HOLD
+    states = [ap.ibvs[k * DT_MS]["state"] for k in range(60)]
+    assert set(states[:10]) == {STATE["streaming"]} and set(states[10:]) == {STATE["pilot"]}
+    hover = sc.vehicle.mass * sc.vehicle.gravity / sc.vehicle.thrust_max
+    assert all(m.thrust == pytest.approx(hover, abs=1e-6) and list(m.q) == pytest.approx([1, 0, 0, 0], abs=1e-7)
+               for m in ap.setpoints.values())
+    assert any("without the companion's request" in text for _, text in ap.statustexts)
 
 
 class FakeClock:
@@ -453,27 +498,27 @@ def test_link_loss_is_reported_and_a_failed_connection_is_reopened():
 
         assert heartbeat_seen()
         v = client.view()
-        assert (v.connected, v.mode, v.mode_name, v.armed) == (True, "hold", "AUTO.LOITER", True)
+        assert (v.connected, v.mode, v.mode_name, v.armed) == (True, VehicleMode.HOLD, "AUTO.LOITER", True)
         clock.t += 3.5                                   # 3.5 s without a heartbeat
         client.poll()
         v = client.view()
-        assert (v.connected, v.mode) == (False, "unknown")
+        assert (v.connected, v.mode) == (False, VehicleMode.UNKNOWN)
         assert heartbeat_seen() and client.view().connected
 
         def broken():
             raise OSError("device unplugged")
 
-        client._conn.recv = broken                       # the link fails under us (both read paths)
+        client.link.transport.recv = broken              # the link fails under us
         client.poll()
-        assert client._conn is None
+        assert not client.link.is_open
         client.poll()                                    # not yet: reopen_after_s of wall time
-        assert client._conn is None
+        assert not client.link.is_open
         clock.t += 1.0
         client.poll()
-        assert client._conn is not None
+        assert client.link.is_open
         ap.conn.close()                                  # a fresh autopilot socket finds the reopened port
         ap = ScriptedAutopilot(port, "px4", mode=PX4_OFFBOARD)
-        assert heartbeat_seen() and client.view().mode == "offboard"
+        assert heartbeat_seen() and client.view().mode is VehicleMode.OFFBOARD
     finally:
         client.close()
         ap.close()
@@ -495,3 +540,139 @@ def test_arm_flag_arms_a_disarmed_vehicle_before_requesting_offboard(scenario, v
     # frame 25: arm (400, param1 = 1); the ACK + armed heartbeat arrive before frame 26: offboard
     assert cmds[:2] == [(25, 400, 1.0), (26, 176, 129.0)]
     assert ap.armed and ap.ibvs[39 * DT_MS]["state"] == STATE["tracking"]
+
+
+def test_junk_from_another_local_port_does_not_move_the_setpoint_stream(scenario, views, tmp_path):
+    """Reply-address hijack: datagrams from another local port right after the autopilot's
+    telemetry of each tick (a corrupt ATTITUDE stamped at the tick, random bytes, a CRC-valid
+    ATTITUDE from another component, one with the autopilot's ids) must not move the companion's
+    reply address. The old companion (pymavlink udpin: the last sender wins) sent the frame's
+    setpoint to the stranger."""
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    sc = scenario
+    seen, _, intr = views
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    comp = Companion(sc, port, tmp_path)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind(("127.0.0.1", 0))
+    stranger.setblocking(False)
+    rng = np.random.default_rng(7)
+
+    def frame_of(t_ms, compid):
+        mav = M.MAVLink(None, 1, compid)
+        return bytes(M.MAVLink_attitude_message(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(mav))
+
+    try:
+        ap.wait_companion()
+        ap.steps(comp.source, seen, intr, 5)
+        for i in range(40):
+            t_ms = ap.k * DT_MS
+            ap.mav.attitude_send(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            ap.mav.local_position_ned_send(t_ms, 0.0, 0.0, -2.5, 0.0, 0.0, 0.0)
+            corrupt = bytearray(frame_of(t_ms, 1))
+            corrupt[-1] ^= 0xFF                               # CRC broken
+            junk = [bytes(corrupt), rng.integers(0, 256, 40, dtype=np.uint8).tobytes(),
+                    frame_of(t_ms, 77), frame_of(t_ms, 1)]     # valid, but not from the bound autopilot
+            stranger.sendto(junk[i % len(junk)], ("127.0.0.1", port))
+            comp.source.put(Frame(ap.k, t_ms * 1000, seen, intr, time.monotonic()))
+            assert ap.pump(3.0, until_stamp=t_ms), f"the setpoint of {t_ms} ms did not reach the autopilot"
+            ap.k += 1
+        comp.finish(ap)
+        leaked = []
+        while True:
+            try:
+                leaked.append(stranger.recv(65535))
+            except BlockingIOError:
+                break
+    finally:
+        stranger.close()
+        ap.close()
+    assert sorted(ap.setpoints) == [k * DT_MS for k in range(45)]
+    assert leaked == []
+
+
+class ExplodingCamera(QueueSource):
+    """A camera whose driver fails with an unexpected error at the first read."""
+
+    def read(self, timeout_s):
+        raise RuntimeError("driver exploded")
+
+
+def test_any_failure_closes_everything_and_the_log_says_why(scenario, tmp_path):
+    """run() unwinds one ExitStack: after an unexpected exception the MAVLink port is free again,
+    the tlog is closed and companion.log ends with the reason (the old companion logged
+    "companion finished: " with an empty reason)."""
+    port = free_udp_port()
+    ap = ScriptedAutopilot(port, "px4")
+    cam = ExplodingCamera("exploding", clock="autopilot")
+    opts = CompanionOptions(scenario=scenario, mavlink=f"udpin:127.0.0.1:{port}", out=tmp_path,
+                            heartbeat_timeout_s=10.0)
+    errors = []
+
+    def go():
+        try:
+            run(opts, camera=cam, target=FlatTarget())
+        except BaseException as exc:
+            errors.append(exc)
+
+    th = threading.Thread(target=go, daemon=True)
+    th.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while th.is_alive() and time.monotonic() < deadline:
+            ap.heartbeat()
+            ap.pump(0.05)
+        th.join(1.0)
+    finally:
+        ap.close()
+    assert not th.is_alive() and len(errors) == 1 and isinstance(errors[0], RuntimeError)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", port))           # the companion's socket is closed
+    last = (tmp_path / "companion.log").read_text().strip().splitlines()[-1]
+    assert "companion finished: error: RuntimeError: driver exploded" in last
+    assert (tmp_path / "companion.tlog").stat().st_size > 0
+
+
+def test_tcp_link_goes_through_mavutil_with_the_layers_sender():
+    """tcp:/serial: keep pymavlink's mavutil for the connection; the frames are still the
+    layer's (sequence numbers counting up, byte-identical SET_ATTITUDE_TARGET)."""
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from companion.offboard import LinkConfig, OffboardClient
+
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    client = OffboardClient(LinkConfig(url=f"tcp:127.0.0.1:{port}")).open()
+    conn, _ = srv.accept()
+    conn.settimeout(5.0)
+    try:
+        ap = M.MAVLink(None, 1, 1)
+        conn.sendall(bytes(M.MAVLink_heartbeat_message(2, 12, 129, 4 << 16 | 3 << 24, 4, 3).pack(ap)))
+        deadline = time.monotonic() + 5.0
+        while client.heartbeat is None and time.monotonic() < deadline:
+            client.poll()
+            time.sleep(0.01)
+        assert client.personality == "px4" and client.mode() == (VehicleMode.HOLD, "AUTO.LOITER")
+        for k in range(3):
+            client.send_attitude_target(20 * k, (1.0, 0.0, 0.0, 0.0), 0.5)
+        parser = M.MAVLink(None, 255, 0)
+        got = []
+        while len([m for m in got if m.get_type() == "SET_ATTITUDE_TARGET"]) < 3:
+            got += parser.parse_buffer(conn.recv(4096)) or []
+        sps = [m for m in got if m.get_type() == "SET_ATTITUDE_TARGET"]
+        ref = M.MAVLink(None, 1, wire.COMPANION_COMPID)
+        for m in sps:
+            ref.seq = m.get_seq()
+            expect = M.MAVLink_set_attitude_target_message(m.time_boot_ms, 1, 1, 7, [1.0, 0.0, 0.0, 0.0],
+                                                            0.0, 0.0, 0.0, 0.5).pack(ref)
+            assert bytes(m.get_msgbuf()) == bytes(expect)
+        seqs = [m.get_seq() for m in got]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))   # one sequence across message types
+    finally:
+        client.close()
+        conn.close()
+        srv.close()

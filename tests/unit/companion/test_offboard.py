@@ -6,6 +6,7 @@ import pytest
 
 from companion.offboard import (check_guided_options, classify_mode, load_signing_key, mode_command,
                                 parse_mavlink_url, personality_of)
+from companion.engage import Request, VehicleMode
 from flightcore.errors import ConfigError
 
 
@@ -15,7 +16,7 @@ def test_personality_from_heartbeat_autopilot_field():
 
 @pytest.mark.parametrize("personality, custom_mode, kind, name", [
     ("px4", 393216, "offboard", "OFFBOARD"),            # 6 << 16
-    ("px4", 50593792, "hold", "AUTO.LOITER"),           # 4 << 16 | 3 << 24 (reference §2.1)
+    ("px4", 50593792, "hold", "AUTO.LOITER"),           # 4 << 16 | 3 << 24 (docs/wire.md §5.1)
     ("px4", 3 << 16, "other", "POSCTL"),
     ("px4", 4 << 16 | 5 << 24, "other", "AUTO.RTL"),
     ("ardupilot", 20, "offboard", "GUIDED_NOGPS"),
@@ -25,27 +26,34 @@ def test_personality_from_heartbeat_autopilot_field():
     ("ardupilot", 9, "other", "LAND"),
 ])
 def test_classify_mode(personality, custom_mode, kind, name):
-    assert classify_mode(personality, custom_mode) == (kind, name)
+    assert classify_mode(personality, custom_mode) == (VehicleMode(kind), name)
 
 
 def test_mode_commands_round_trip_through_the_heartbeat_encoding():
     # what we request is what the heartbeat then reports
-    for pers, which in (("px4", "offboard"), ("px4", "hold"), ("ardupilot", "offboard"), ("ardupilot", "hold")):
+    for pers, which in (("px4", Request.OFFBOARD), ("px4", Request.HOLD), ("ardupilot", Request.OFFBOARD),
+                        ("ardupilot", Request.HOLD)):
         p1, p2, p3 = mode_command(pers, which, armed=True)
         assert p1 == 129.0                                   # CUSTOM_MODE_ENABLED | SAFETY_ARMED
         custom = int(p2) << 16 | int(p3) << 24 if pers == "px4" else int(p2)
-        assert classify_mode(pers, custom)[0] == which
-    assert mode_command("px4", "offboard", armed=False) == (1.0, 6.0, 0.0)
-    assert mode_command("ardupilot", "offboard", armed=False) == (1.0, 20.0, 0.0)
+        assert classify_mode(pers, custom)[0].value == which.value
+    assert mode_command("px4", Request.OFFBOARD, armed=False) == (1.0, 6.0, 0.0)
+    assert mode_command("ardupilot", Request.OFFBOARD, armed=False) == (1.0, 20.0, 0.0)
     with pytest.raises(ValueError):
-        mode_command("px4", "land", armed=True)
+        mode_command("px4", Request.ARM, armed=True)
 
 
 def test_parse_mavlink_url():
-    assert parse_mavlink_url("udpin:0.0.0.0:14540") == ("udpin:0.0.0.0:14540", {})
-    assert parse_mavlink_url("serial:/dev/ttyACM0:921600") == ("/dev/ttyACM0", {"baud": 921600})
-    assert parse_mavlink_url("serial:/dev/serial/by-id/usb-PX4:57600") == ("/dev/serial/by-id/usb-PX4", {"baud": 57600})
-    for bad in ("serial:/dev/ttyACM0", "serial::57600", "serial:/dev/ttyS0:fast", "14540", ""):
+    u = parse_mavlink_url("udpin:0.0.0.0:14540")
+    assert (u.kind.value, u.host, u.port) == ("udpin", "0.0.0.0", 14540)
+    u = parse_mavlink_url("serial:/dev/ttyACM0:921600")
+    assert (u.kind.value, u.device, u.baud) == ("serial", "/dev/ttyACM0", 921600)
+    u = parse_mavlink_url("serial:/dev/serial/by-id/usb-PX4:57600")
+    assert (u.device, u.baud) == ("/dev/serial/by-id/usb-PX4", 57600)
+    assert parse_mavlink_url("tcp:127.0.0.1:5760").port == 5760
+    for bad in ("serial:/dev/ttyACM0", "serial::57600", "serial:/dev/ttyS0:fast", "14540", "",
+                "udpin:127.0.0.1:99999", "udpin:127.0.0.1:0", "udpout:127.0.0.1", "tcpin:0.0.0.0:5760",
+                "udpin:192.0.2.1:14540"):   # a udpin address that is not this machine's
         with pytest.raises(ConfigError) as info:
             parse_mavlink_url(bad)
         assert repr(bad) in str(info.value)
