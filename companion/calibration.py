@@ -122,8 +122,11 @@ def calibration_from_values(raw: dict[str, Any], src: str) -> Calibration:
 
 
 def _read_json(p: Path) -> dict[str, Any]:
+    def no_constant(name: str) -> Any:
+        raise ConfigError(f"{p}: {name} is not a number a calibration can hold (JSON has no NaN/Infinity)")
+
     try:
-        data = json.loads(p.read_text())
+        data = json.loads(p.read_text(encoding="utf-8"), parse_constant=no_constant)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ConfigError(f"{p}: not valid JSON: {exc}") from None
     if not isinstance(data, dict):
@@ -152,7 +155,12 @@ def _read_filestorage(p: Path) -> dict[str, Any]:
             if node.empty() or node.isNone():
                 out[key] = None
             elif node.isMap() and not node.getNode("data").empty():
-                m = node.mat()
+                _check_filestorage_shape(node, key, p)
+                try:
+                    m = node.mat()
+                except cv2.error as exc:
+                    raise ConfigError(f"{p}: {key} is not a readable opencv-matrix: "
+                                      f"{str(exc).strip().splitlines()[-1]}") from None
                 if m is None:
                     raise ConfigError(f"{p}: {key} is not a readable opencv-matrix")
                 out[key] = np.asarray(m, dtype=float)
@@ -168,6 +176,26 @@ def _read_filestorage(p: Path) -> dict[str, Any]:
         fs.release()
 
 
+def _check_filestorage_shape(node: Any, key: str, p: Path) -> None:
+    """rows x cols of an opencv-matrix node must match its data (OpenCV asserts otherwise)."""
+    rows, cols, data = node.getNode("rows"), node.getNode("cols"), node.getNode("data")
+    dims = []
+    for name, n in (("rows", rows), ("cols", cols)):
+        v = n.real() if (n.isInt() or n.isReal()) else None
+        if v is None or not math.isfinite(v) or v != int(v) or v < 1:
+            raise ConfigError(f"{p}: {key}.{name} must be a positive integer, got {n.string() or v!r}")
+        dims.append(int(v))
+    count = data.size() if data.isSeq() else 1
+    if count != dims[0] * dims[1]:
+        raise ConfigError(f"{p}: {key} has {count} data values for {dims[0]}x{dims[1]}")
+
+
+def _positive_int(v: Any) -> int | None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v != int(v) or v < 1:
+        return None
+    return int(v)
+
+
 def _matrix(value: Any, key: str, src: str, required: bool) -> np.ndarray | None:
     if value is None:
         if required:
@@ -175,9 +203,12 @@ def _matrix(value: Any, key: str, src: str, required: bool) -> np.ndarray | None
         return None
     if isinstance(value, dict):
         try:
-            rows, cols, data = int(value["rows"]), int(value["cols"]), value["data"]
-        except (KeyError, TypeError, ValueError):
+            rows, cols, data = _positive_int(value["rows"]), _positive_int(value["cols"]), value["data"]
+        except (KeyError, TypeError):
             raise ConfigError(f"{src}: {key} must have integer 'rows', 'cols' and a 'data' list") from None
+        if rows is None or cols is None:
+            raise ConfigError(f"{src}: {key} rows = {value['rows']!r}, cols = {value['cols']!r} must be "
+                              "positive integers")
         arr = _float_array(data, key, src).reshape(-1)
         if arr.size != rows * cols:
             raise ConfigError(f"{src}: {key} has {arr.size} data values for {rows}x{cols}")
@@ -206,7 +237,8 @@ def _image_size(w: Any, h: Any, src: str) -> tuple[int, int] | None:
     for key, v in (("image_width", w), ("image_height", h)):
         if v is None:
             raise ConfigError(f"{src}: {key} is missing while the other image dimension is given")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or not 0 < v <= 65535:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v != int(v) \
+                or not 0 < v <= 65535:
             raise ConfigError(f"{src}: {key} must be a positive integer number of pixels, got {v!r}")
         vals.append(int(v))
     return vals[0], vals[1]

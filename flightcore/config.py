@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -247,7 +248,8 @@ class CompanionParams:
 class Scenario:
     """A whole flight: every number a run needs."""
 
-    name: str = _f("paper")
+    name: str = _f("paper", doc="a safe slug (letters, digits, '.', '_', '-', 1..64 characters, not starting "
+                                "with '.'): it names the default run folder runs/<time>-<name>/")
     duration: float = _f(80.0, "s", 0.0, 1e6, lo_open=True)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     initial: InitialState = field(default_factory=InitialState)
@@ -347,7 +349,26 @@ def _as_dict(obj: Any) -> dict:
     return out
 
 
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}")
+# Markers per OpenCV ArUco dictionary (the number after the last '_'; ARUCO_ORIGINAL has 1024).
+ARUCO_DICTIONARY_SIZE = {"DICT_4X4_50": 50, "DICT_5X5_50": 50, "DICT_6X6_50": 50, "DICT_7X7_50": 50,
+                         "DICT_ARUCO_ORIGINAL": 1024}
+
+
+def check_name(name: str, src: str) -> None:
+    """A scenario name is a safe slug: it becomes a folder name, so no '/', '..', NUL or spaces."""
+    if not NAME_PATTERN.fullmatch(name):
+        raise ConfigError(f"{src}: name = {name!r} must be 1..64 letters, digits, '.', '_' or '-', "
+                          "not starting with '.'")
+
+
 def _validate(s: Scenario, src: str) -> None:
+    check_name(s.name, src)
+    n_ids = ARUCO_DICTIONARY_SIZE[s.target.dictionary]
+    bad = [i for i in s.target.marker_ids if i >= n_ids]
+    if bad:
+        raise ConfigError(f"{src}: target.marker_ids = {list(s.target.marker_ids)}: {bad} not in "
+                          f"{s.target.dictionary} (ids 0..{n_ids - 1})")
     r = s.rates
     if r.physics_hz % r.inner_hz or r.physics_hz % r.outer_hz:
         raise ConfigError(f"{src}: rates.physics_hz = {r.physics_hz} must be an integer multiple of "
@@ -404,22 +425,36 @@ def _apply_override(table: dict, path: list[str], value: Any, text: str) -> None
         else:
             if not dataclasses.is_dataclass(typ):
                 raise ConfigError(f"--set {text}: '{'.'.join(path[: i + 1])}' is not a table")
-            node = node.setdefault(part, {})
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set {text}: '{'.'.join(path[: i + 1])}' is set to {nxt!r}, not a table "
+                                  f"(an earlier --set or the scenario file); it must be a table of "
+                                  f"{', '.join(sorted(f.name for f in dataclasses.fields(typ)))}")
+            node = nxt
             cls = typ
 
 
+def is_scenario_path(name_or_path: str | Path) -> bool:
+    """A path (contains a '/' or ends in .toml), not a built-in scenario name."""
+    text = str(name_or_path)
+    return "/" in text or text.endswith(".toml")
+
+
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    """``paper`` -> scenarios/paper.toml; anything else is a file path."""
+    """``paper`` -> scenarios/paper.toml; a path (a '/' in it, or ending in .toml) is a file.
+
+    A bare word is always a built-in scenario name, even when a file or folder of that name is
+    in the working directory (``./paper`` reads the file).
+    """
     p = Path(name_or_path)
-    if p.suffix != ".toml" and not p.is_file():
-        # A bare name (``paper``) is a scenario shipped in scenarios/, even if a folder of that
-        # name happens to exist in the working directory.
+    if not is_scenario_path(name_or_path):
         candidate = SCENARIO_DIR / f"{name_or_path}.toml"
-        if candidate.is_file():
+        if "\x00" not in str(name_or_path) and candidate.is_file():
             return candidate
         known = ", ".join(sorted(x.stem for x in SCENARIO_DIR.glob("*.toml")))
-        raise ConfigError(f"scenario {str(name_or_path)!r} is neither a file nor a known scenario ({known})")
-    if not p.is_file():
+        raise ConfigError(f"scenario {str(name_or_path)!r} is not a known scenario ({known}); "
+                          "give a file as a path (with a '/' or ending in .toml)")
+    if "\x00" in str(p) or not p.is_file():
         raise ConfigError(f"scenario file {str(p)!r} does not exist or is not a file")
     return p
 
@@ -434,7 +469,14 @@ def load_scenario(name_or_path: str | Path = "paper", overrides: list[str] | tup
     """
     path = resolve_scenario_path(name_or_path)
     try:
-        table = tomllib.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start}); "
+                          "a scenario is a UTF-8 TOML file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     return scenario_from_table(table, str(path), overrides)

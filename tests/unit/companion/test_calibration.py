@@ -113,3 +113,33 @@ def test_malformed_files_are_config_errors_naming_the_file(tmp_path):
     fs.release()
     with pytest.raises(ConfigError, match="missing key 'camera_matrix'"):
         load_calibration(p)
+
+
+# ------------------------------------------------------------------------------------------
+# Malformed matrices and numbers: one ConfigError each, never an OpenCV assertion or a ValueError
+
+
+@pytest.mark.parametrize("n", [8, 11])
+def test_an_opencv_matrix_whose_rows_times_cols_differs_from_its_data_is_a_config_error(tmp_path, n):
+    data = ", ".join(f"{x:.1f}" for x in list(K.reshape(-1)) + [7.0, 8.0])
+    data = ", ".join(data.split(", ")[:n])
+    p = tmp_path / "bad.yml"
+    p.write_text("%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+                 f"   data: [ {data} ]\n")
+    with pytest.raises(ConfigError, match=rf"camera_matrix has {n} data values for 3x3"):
+        load_calibration(p)
+
+
+@pytest.mark.parametrize("text,match", [
+    ('{"camera_matrix": {"rows": -3, "cols": -3, "data": %s}}', r"rows = -3, cols = -3 must be positive integers"),
+    ('{"camera_matrix": {"rows": Infinity, "cols": 3, "data": %s}}', r"Infinity is not a number"),
+    ('{"camera_matrix": {"rows": 3, "cols": 3, "data": %s}, "image_width": NaN, "image_height": 480}',
+     r"NaN is not a number"),
+    ('{"camera_matrix": {"rows": 3, "cols": 3, "data": %s}, "image_width": 1e400, "image_height": 480}',
+     r"image_width must be a positive integer"),
+])
+def test_json_calibration_with_non_finite_or_negative_shape_is_a_config_error(tmp_path, text, match):
+    p = tmp_path / "bad.json"
+    p.write_text(text % json.dumps(K.reshape(-1).tolist()))
+    with pytest.raises(ConfigError, match=match):
+        load_calibration(p)

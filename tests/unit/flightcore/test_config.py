@@ -109,7 +109,7 @@ def test_with_seed_derives_every_stream_deterministically():
 
 
 def test_unknown_scenario_name():
-    with pytest.raises(ConfigError, match="neither a file nor a known scenario"):
+    with pytest.raises(ConfigError, match="is not a known scenario"):
         load_scenario("papr")
 
 
@@ -120,3 +120,68 @@ def test_scenario_name_wins_over_a_folder_of_that_name(tmp_path, monkeypatch):
     (tmp_path / "dir.toml").mkdir()
     with pytest.raises(ConfigError, match="not a file"):
         load_scenario("dir.toml")
+
+
+# ------------------------------------------------------------------------------------------
+# Bad configuration: one ConfigError naming the value, before anything is opened
+
+
+@pytest.mark.parametrize("name", ["x/../../../../escaped", "a\x00b", "", ".hidden", "a b", "x" * 65, "..", "é"])
+def test_a_scenario_name_must_be_a_safe_slug(name):
+    # The name builds the default run folder runs/<time>-<name>/: a '/' or '..' there wrote a run
+    # outside runs/, a NUL crashed the folder creation.
+    with pytest.raises(ConfigError, match=r"name = .* must be 1\.\.64 letters"):
+        load_scenario("paper", [f"name={_toml_str(name)}"])
+
+
+@pytest.mark.parametrize("name", ["paper", "paper-fov80", "a.b_c-1", "x" * 64, "_x"])
+def test_safe_scenario_names_are_accepted(name):
+    assert load_scenario("paper", [f"name={_toml_str(name)}"]).name == name
+
+
+def _toml_str(s: str) -> str:
+    return '"' + "".join(c if c.isprintable() and c not in '"\\' else f"\\u{ord(c):04x}" for c in s) + '"'
+
+
+def test_a_non_utf8_scenario_file_is_one_config_error(tmp_path):
+    p = tmp_path / "latin1.toml"
+    p.write_bytes('name = "caf\xe9"\n'.encode("latin-1"))
+    with pytest.raises(ConfigError, match=r"not UTF-8 text \(byte 0xe9 at offset 11\)"):
+        load_scenario(p)
+
+
+def test_set_into_a_key_that_holds_a_plain_value_is_a_config_error(tmp_path):
+    # The file sets the table `wind` to a number; --set into it crashed with a TypeError.
+    p = tmp_path / "s.toml"
+    p.write_text("wind = 3\n")
+    with pytest.raises(ConfigError, match=r"'wind' is set to 3, not a table"):
+        load_scenario(p, ["wind.mean_std=[1,1,1]"])
+    with pytest.raises(ConfigError, match=r"'wind' is a table"):
+        load_scenario("paper", ["wind=3", "wind.mean_std=[1,1,1]"])
+    with pytest.raises(ConfigError, match=r"wind must be a table, got 3"):
+        load_scenario(p)
+
+
+@pytest.mark.parametrize("dictionary,ids,ok", [("DICT_4X4_50", [0, 1, 2, 49], True),
+                                               ("DICT_4X4_50", [0, 1, 2, 50], False),
+                                               ("DICT_6X6_50", [10, 60, 2, 3], False),
+                                               ("DICT_ARUCO_ORIGINAL", [0, 1, 2, 999], True)])
+def test_marker_ids_must_exist_in_the_scenarios_aruco_dictionary(dictionary, ids, ok):
+    sets = [f'target.dictionary="{dictionary}"', f"target.marker_ids={ids}"]
+    if ok:
+        assert list(load_scenario("paper", sets).target.marker_ids) == ids
+    else:
+        with pytest.raises(ConfigError, match=rf"not in {dictionary} \(ids 0\.\.49\)"):
+            load_scenario("paper", sets)
+
+
+def test_a_builtin_name_wins_over_a_file_of_that_name_in_the_working_directory(tmp_path, monkeypatch, paper):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper").write_text('name = "impostor"\nduration = 1.0\n')
+    assert load_scenario("paper") == paper
+    # ... and a path reads the file: a '/' in it, or a .toml suffix
+    assert load_scenario("./paper").name == "impostor"
+    (tmp_path / "mine.toml").write_text('name = "mine"\n')
+    assert load_scenario("mine.toml").name == "mine"
+    with pytest.raises(ConfigError, match=r"'mine' is not a known scenario .*give a file as a path"):
+        load_scenario("mine")
