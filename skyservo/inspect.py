@@ -25,7 +25,7 @@ from flightcore import wire
 from flightcore.config import Scenario, load_scenario
 from skyservo import modes
 from skyservo.metrics import compute_metrics, resolve_windows
-from skyservo.series import LogSeries, SeriesCollector
+from skyservo.series import WALL_TO_SIM_MARGIN_S, LogSeries, SeriesCollector, wall_to_sim  # noqa: F401
 from skyservo.tlog import ReadStats, Record, Tlog, TlogReader, stderr_progress
 
 
@@ -206,30 +206,6 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
         "metrics": compute_metrics(series, scenario),
         "metrics_basis": windows.as_dict(),
     }
-
-
-WALL_TO_SIM_MARGIN_S = 1.0   # how far outside the truth's wall-clock span a time is still mapped
-
-
-def wall_to_sim(series: LogSeries) -> Callable[[float], float | None]:
-    """Map a tlog wall time [s since epoch] to simulation time [s] through the truth samples.
-
-    Piecewise linear between the (wall, sim) pairs of the plant's truth (so a lockstep or
-    paused plant maps correctly); times more than :data:`WALL_TO_SIM_MARGIN_S` outside the
-    truth's wall span, and every time in a log without truth, map to None.
-    """
-    truth = series.truth
-    if truth is None or truth.wall is None or len(truth) == 0:
-        return lambda wall: None
-    wall = np.maximum.accumulate(truth.wall)       # a wall clock stepping back must not fold the map
-    sim = truth.t
-
-    def to_sim(w: float) -> float | None:
-        if not wall[0] - WALL_TO_SIM_MARGIN_S <= w <= wall[-1] + WALL_TO_SIM_MARGIN_S:
-            return None
-        return float(np.interp(w, wall, sim))
-
-    return to_sim
 
 
 def _transitions(t: np.ndarray, flag: np.ndarray) -> list[tuple[float, bool]]:

@@ -34,13 +34,14 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from flightcore.config import Scenario
-from skyservo.series import LogSeries, Table, extract_series
+from skyservo.series import LogSeries, Table, extract_series, wall_to_sim
 from skyservo.tlog import Tlog, TlogReader
 
 CALM_START_S = 5.0           # calm window starts after the initial transient
@@ -53,6 +54,69 @@ METRIC_KEYS = ("duration_s", "rtf", "crashed", "offboard_time_s", "fov_retention
                "setpoint_latency_ms")
 NESTED = {"xy_err_rms_m": WINDOWS, "yaw_err_max_rad": WINDOWS, "setpoint_latency_ms": ("median", "p99")}
 NO_TRUTH = "no simulation truth in the log (DEBUG_FLOAT_ARRAY 'SIMTRUTH', array_id 1, compid 25)"
+
+
+# How the plant announces a failsafe (docs/wire.md §5.1; autopilot/modes.py tick()): a STATUSTEXT
+# from the autopilot, then the new mode in its next HEARTBEAT (PX4: HOLD; ArduPilot stays in
+# GUIDED_NOGPS, levelled). Texts -> failsafe kind.
+FAILSAFE_TEXT = re.compile(r"^(Failsafe|Guided timeout)", re.I)
+FAILSAFE_KINDS = ((re.compile(r"^Failsafe: offboard lost", re.I), "offboard_lost"),
+                  (re.compile(r"^Guided timeout", re.I), "guided_timeout"),
+                  (re.compile(r"^Failsafe", re.I), "failsafe"))
+MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 5, 6
+FAILSAFE_TEXT_WINDOW_S = 2.0    # [s wall] a CRITICAL heartbeat this close to a failsafe text is that failsafe
+
+
+def failsafe_kind(text: str) -> str | None:
+    """'offboard_lost' / 'guided_timeout' / 'failsafe' for a failsafe STATUSTEXT, None for any other."""
+    return next((kind for pat, kind in FAILSAFE_KINDS if pat.match(text)), None)
+
+
+def failsafes(series: LogSeries) -> list[dict]:
+    """The failsafes of a flight, in order: ``{"time_s", "kind", "detail"}``.
+
+    time_s : simulation time [s] (through the truth's wall -> sim map), else the wall time
+    since the log start; None when neither exists. One entry per failsafe STATUSTEXT of the
+    vehicle (detail: the text, and the mode change its next HEARTBEAT shows), plus one
+    ``critical_state`` entry per HEARTBEAT entering system_status CRITICAL/EMERGENCY with no
+    failsafe text within :data:`FAILSAFE_TEXT_WINDOW_S` (an autopilot that only shows the state).
+    """
+    to_sim = wall_to_sim(series)
+    w0 = series.wall_span[0] if series.wall_span else None
+    hbs = series.heartbeats
+
+    def when(w: float) -> float | None:
+        t = to_sim(w)
+        return t if t is not None else (w - w0 if w0 is not None else None)
+
+    def mode_around(w: float) -> tuple[str | None, str | None]:
+        before = [h for h in hbs if h.wall_time_s <= w]
+        after = [h for h in hbs if h.wall_time_s > w]
+        return (before[-1].mode if before else None), (after[0].mode if after else None)
+
+    out = []
+    text_walls = []
+    for t in series.texts:
+        kind = failsafe_kind(t.text)
+        if kind is None:
+            continue
+        text_walls.append(t.wall_time_s)
+        detail = t.text
+        old, new = mode_around(t.wall_time_s)
+        if old and new and old != new:
+            detail += f"; mode {old} -> {new}"
+        out.append({"time_s": when(t.wall_time_s), "kind": kind, "detail": detail, "_wall": t.wall_time_s})
+    prev = None
+    for h in hbs:
+        critical = h.system_status in (MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY)
+        if critical and prev is not None and not prev and \
+                not any(abs(h.wall_time_s - w) <= FAILSAFE_TEXT_WINDOW_S for w in text_walls):
+            out.append({"time_s": when(h.wall_time_s), "kind": "critical_state",
+                        "detail": f"system_status {'CRITICAL' if h.system_status == MAV_STATE_CRITICAL else 'EMERGENCY'}"
+                                  f" in mode {h.mode}, no failsafe text", "_wall": h.wall_time_s})
+        prev = critical
+    out.sort(key=lambda f: f["_wall"])
+    return [{k: v for k, v in f.items() if k != "_wall"} for f in out]
 
 
 @dataclass(frozen=True)

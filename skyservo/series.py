@@ -82,6 +82,15 @@ class Heartbeat:
 
 
 @dataclass(frozen=True)
+class Text:
+    """One STATUSTEXT of the vehicle (MAVLink 2 chunks joined): wall time [s since epoch], severity, text."""
+
+    wall_time_s: float
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True)
 class LogSeries:
     """Everything the metrics and figures need from one log (absent sources are None)."""
 
@@ -91,6 +100,7 @@ class LogSeries:
     local_position: Table | None = None
     attitude_target: Table | None = None
     heartbeats: tuple[Heartbeat, ...] = ()
+    texts: tuple[Text, ...] = ()          # the vehicle's STATUSTEXTs (chunks joined), file order
     vehicle: tuple[int, int] | None = None
     wall_span: tuple[float, float] | None = None
     counts: dict[str, int] = field(default_factory=dict)
@@ -147,6 +157,7 @@ class SeriesCollector:
         self._ibvs: list = []
         self._boot: dict[str, dict[tuple[int, int], list]] = {k: {} for k in _BOOT_TABLES}
         self._hb: dict[tuple[int, int], list[Heartbeat]] = {}
+        self._texts: dict[tuple[int, int], list[list]] = {}     # src -> [[wall, severity, text, chunk id]]
         self._counts: Counter = Counter()
         self._first_wall: float | None = None
         self._last_wall: float | None = None
@@ -168,6 +179,15 @@ class SeriesCollector:
             if modes.is_autopilot_heartbeat(msg.autopilot, msg.type):
                 self._hb.setdefault(src, []).append(Heartbeat(rec.wall_time_s, msg.autopilot, msg.type,
                                                               msg.base_mode, msg.custom_mode, msg.system_status))
+        elif mtype == "STATUSTEXT":
+            text = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) else str(msg.text)
+            text = text.rstrip("\x00")
+            cid = getattr(msg, "id", 0) or 0
+            rows = self._texts.setdefault(src, [])
+            if cid and rows and rows[-1][3] == cid:
+                rows[-1][2] += text
+            else:
+                rows.append([rec.wall_time_s, int(msg.severity), text, cid])
         elif mtype in _BOOT_TABLES:
             row_fn = _BOOT_TABLES[mtype][0]
             self._boot[mtype].setdefault(src, []).append((rec.wall_time_s, row_fn(msg)))
@@ -183,6 +203,7 @@ class SeriesCollector:
             attitude=tables["ATTITUDE"], local_position=tables["LOCAL_POSITION_NED"],
             attitude_target=tables["ATTITUDE_TARGET"],
             heartbeats=tuple(hb.get(vehicle, ())) if vehicle else (), vehicle=vehicle,
+            texts=tuple(Text(w, sev, t) for w, sev, t, _ in self._texts.get(vehicle, ())) if vehicle else (),
             wall_span=(self._first_wall, self._last_wall) if self._first_wall is not None else None,
             counts=dict(self._counts))
 
@@ -213,3 +234,27 @@ def extract_series(records: Iterable[Record]) -> LogSeries:
     for rec in records:
         collector.add(rec)
     return collector.result()
+
+
+WALL_TO_SIM_MARGIN_S = 1.0   # how far outside the truth's wall-clock span a time is still mapped
+
+
+def wall_to_sim(series: LogSeries):
+    """Map a tlog wall time [s since epoch] to simulation time [s] through the truth samples.
+
+    Piecewise linear between the (wall, sim) pairs of the plant's truth (so a lockstep or
+    paused plant maps correctly); times more than :data:`WALL_TO_SIM_MARGIN_S` outside the
+    truth's wall span, and every time in a log without truth, map to None.
+    """
+    truth = series.truth
+    if truth is None or truth.wall is None or len(truth) == 0:
+        return lambda wall: None
+    wall = np.maximum.accumulate(truth.wall)       # a wall clock stepping back must not fold the map
+    sim = truth.t
+
+    def to_sim(w: float) -> float | None:
+        if not wall[0] - WALL_TO_SIM_MARGIN_S <= w <= wall[-1] + WALL_TO_SIM_MARGIN_S:
+            return None
+        return float(np.interp(w, wall, sim))
+
+    return to_sim

@@ -133,9 +133,76 @@ def test_the_run_folder_is_created_and_only_a_previous_runs_files_are_replaced(t
     for name in ("flight.tlog", "metrics.json", "companion.log", "notes.txt"):
         (out / name).write_text("old")
     (out / "plots").mkdir()
-    removed = run.clear_run_folder(out)
+    # a finished run (metrics.json, flight.tlog) is kept unless --overwrite
+    with pytest.raises(ConfigError, match=r"holds a finished run \(metrics.json\); give --overwrite"):
+        run.clear_run_folder(out)
+    assert (out / "flight.tlog").read_text() == "old"
+    removed = run.clear_run_folder(out, overwrite=True)
     assert sorted(removed) == ["companion.log", "flight.tlog", "metrics.json"]
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "plots"]
+
+
+def test_a_second_run_into_a_locked_folder_exits_2_naming_the_holder(tmp_path, capsys):
+    import os
+
+    from flightcore.run_folder import RunFolderLock
+    from skyservo import cli
+
+    out = tmp_path / "busy"
+    with RunFolderLock(out):
+        assert cli.main(["run", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("skyservo run: run folder") and f"is in use by PID {os.getpid()}" in err[-1]
+    assert sorted(p.name for p in out.iterdir()) == []          # nothing started, nothing written
+
+
+def test_a_finished_run_folder_exits_2_without_overwrite(tmp_path, capsys):
+    from skyservo import cli
+
+    (tmp_path / "metrics.json").write_text("{}")
+    assert cli.main(["run", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert "holds a finished run (metrics.json); give --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "metrics.json").read_text() == "{}"
+
+
+@pytest.mark.parametrize("make", ["file", "under_file"])
+def test_an_out_that_is_a_file_or_under_one_is_one_line_exit_2(tmp_path, capsys, make):
+    from skyservo import cli
+
+    f = tmp_path / "f"
+    f.write_text("keep")
+    out = f if make == "file" else f / "run"
+    assert cli.main(["run", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("skyservo run: --out") and "file" in err[0]
+    assert f.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["f"]
+
+
+def test_an_out_on_a_read_only_mount_is_one_line_exit_2(tmp_path, capsys):
+    import subprocess
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m,ro", "tmpfs", str(ro)], capture_output=True, text=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a read-only tmpfs here: {r.stderr.strip()}")
+    try:
+        from skyservo import cli
+
+        assert cli.main(["run", "--out", str(ro / "run"), "--no-progress"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "read-only file system" in err[0]
+    finally:
+        subprocess.run(["umount", "-l", str(ro)], check=False)
+
+
+def test_an_escaping_scenario_name_is_refused_before_a_folder_is_made(tmp_path, capsys, monkeypatch):
+    from skyservo import cli
+
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["run", "--set", 'name="x/../../../../escaped"', "--no-progress"]) == 2
+    assert "name = 'x/../../../../escaped' must be 1..64" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
 
 
 # ------------------------------------------------------------------------------------------
@@ -206,12 +273,16 @@ def test_exit_codes_are_documented_in_the_docstring_and_the_help():
     doc = " ".join(run.__doc__.split())
     for code, what in ((run.EXIT_OK, "flown"), (run.EXIT_CHILD_FAILED, "a child failed"),
                        (run.EXIT_CONFIG, "a bad configuration"), (run.EXIT_CRASHED, "the vehicle crashed"),
+                       (run.EXIT_FAILSAFE, "the autopilot went to failsafe"),
                        (run.EXIT_INTERRUPTED, "interrupted"), (run.EXIT_TERMINATED, "terminated")):
         assert f"{code} {what}" in doc
     p = argparse.ArgumentParser()
     run.add_arguments(p)
-    for code in (0, 1, 2, 3, 130, 143):
+    for code in (0, 1, 2, 3, 4, 130, 143):
         assert re.search(rf"\b{code} ", p.epilog)
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    for code in (0, 1, 2, 3, 4, 130, 143):
+        assert re.search(rf"\| `{code}` \|", readme), f"exit code {code} not in the README table"
 
 
 def test_help_matches_the_documented_synopsis(capsys):
