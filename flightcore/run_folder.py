@@ -201,6 +201,7 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
     tmp = None
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+        os.fchmod(fd, _file_mode(p))
         with os.fdopen(fd, "wb") as fh:
             fh.write(buf)
             fh.flush()
@@ -217,6 +218,16 @@ def write_atomic(path: str | os.PathLike, data: bytes | str) -> None:
                 os.unlink(tmp)
             except OSError:
                 pass
+
+
+def _file_mode(p: Path) -> int:
+    """The permission bits a plain open() would give: the existing file's, else 0o666 & ~umask."""
+    try:
+        return p.stat().st_mode & 0o7777
+    except OSError:
+        mask = os.umask(0o022)
+        os.umask(mask)
+        return 0o666 & ~mask
 
 
 def _fsync_dir(folder: Path) -> None:

@@ -23,10 +23,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightcore import wire
 from flightcore.config import Scenario, load_scenario
+from flightcore.errors import ConfigError
 from skyservo import modes
-from skyservo.metrics import compute_metrics, resolve_windows
+from skyservo.metrics import compute_metrics, failsafes, resolve_windows
 from skyservo.series import WALL_TO_SIM_MARGIN_S, LogSeries, SeriesCollector, wall_to_sim  # noqa: F401
-from skyservo.tlog import ReadStats, Record, Tlog, TlogReader, stderr_progress
+from skyservo.tlog import NOT_A_TLOG, FlightSplitter, ReadStats, Record, Tlog, TlogReader, is_tlog, stderr_progress
 
 
 MAX_TEXT_EVENTS = 30   # simulation events / companion states shown in the text summary
@@ -79,8 +80,20 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
     sys_status: dict[str, dict] = {}
     arrays: dict[tuple[str, int], Counter] = defaultdict(Counter)
 
+    splitter = FlightSplitter()
+    flights: list[dict] = [{"offset": 0, "reason": None, "collector": collector, "t0": None, "t1": None,
+                            "messages": 0}]
     for rec in records:
-        collector.add(rec)
+        why = splitter.feed(rec)
+        if why is not None and flights[-1]["messages"]:
+            flights.append({"offset": rec.offset, "reason": why, "collector": SeriesCollector(), "t0": None,
+                            "t1": None, "messages": 0})
+        fl = flights[-1]
+        fl["collector"].add(rec)
+        fl["messages"] += 1
+        if fl["t0"] is None:
+            fl["t0"] = rec.wall_time_s
+        fl["t1"] = rec.wall_time_s
         n_messages += 1
         if t0 is None:
             t0 = rec.wall_time_s
@@ -169,6 +182,8 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
         entry["t_sim_s"] = to_sim(t0 + entry["t_s"])
     windows = resolve_windows(series, scenario)
     stats = stats_of()
+    flight_list = [_flight_summary(i, fl, scenario) for i, fl in enumerate(flights)]
+    all_failsafes = [{**f, "flight": fl["index"]} for fl in flight_list for f in fl["failsafes"]]
     return {
         "file": str(path),
         "size_bytes": stats.size_bytes,
@@ -203,9 +218,31 @@ def _summarize(records: Iterable[Record], stats_of: Callable[[], ReadStats], pat
         },
         "damage": {"ok": not stats.damage, "damaged_bytes": stats.damaged_bytes,
                    "regions": [d.as_dict() for d in stats.damage]},
-        "metrics": compute_metrics(series, scenario),
+        "is_tlog": is_tlog(stats),
+        "flights": flight_list,
+        "failsafes": all_failsafes,
+        "verdict": _verdict_from_log(flight_list),
+        "metrics": flight_list[0]["metrics"],
         "metrics_basis": windows.as_dict(),
     }
+
+
+def _flight_summary(index: int, fl: dict, scenario: Scenario | None) -> dict:
+    """One flight of a (possibly concatenated) log: where it starts, why, its span and metrics."""
+    series = fl["collector"].result()
+    sim = float(series.truth.t[-1] - series.truth.t[0]) if series.truth is not None else None
+    return {"index": index, "offset": fl["offset"], "restart": fl["reason"], "messages": fl["messages"],
+            "wall_start_s": fl["t0"], "wall_duration_s": (fl["t1"] - fl["t0"]) if fl["t0"] is not None else None,
+            "sim_duration_s": sim, "failsafes": failsafes(series), "metrics": compute_metrics(series, scenario)}
+
+
+def _verdict_from_log(flights: list[dict]) -> str:
+    """What the log alone says: "crashed", "failsafe" or "ok" (a child's fate is not in it)."""
+    if any(f["metrics"].get("crashed") for f in flights):
+        return "crashed"
+    if any(f["failsafes"] for f in flights):
+        return "failsafe"
+    return "ok"
 
 
 def _transitions(t: np.ndarray, flag: np.ndarray) -> list[tuple[float, bool]]:
@@ -333,9 +370,25 @@ def format_summary(s: dict) -> str:
     for src, st in link["sys_status"].items():
         lines.append(f"  SYS_STATUS {src}: drop_rate_comm max {st['drop_rate_comm_max_pct']:.2f} %, errors_comm max "
                      f"{st['errors_comm_max']}, errors_count1..4 {st['errors_count_last']}")
+    flights = s.get("flights", [])
+    if len(flights) > 1:
+        lines.append(f"Flights: {len(flights)} in this file (restarts, e.g. logs appended to one file): "
+                     "each is summarised below")
+        for f in flights:
+            lines.append(f"  flight {f['index'] + 1}: from byte {f['offset']}, {f['messages']} messages, wall "
+                         f"{_fmt(f['wall_duration_s'])} s, simulated {_fmt(f['sim_duration_s'])} s"
+                         + (f" (new flight: {f['restart']})" if f["restart"] else ""))
+    lines.append("Failsafes:" + ("" if s.get("failsafes") else " none"))
+    for f in s.get("failsafes", []):
+        where = f"flight {f['flight'] + 1}, " if len(flights) > 1 else ""
+        lines.append(f"  {where}t={_fmt(f['time_s'])} s  {f['kind']:<15} {f['detail']}")
+    if "verdict" in s:
+        src = s.get("verdict_source", "from the log alone: a child's exit is not in it")
+        lines.append(f"Verdict: {s['verdict']} ({src})")
     dmg = s["damage"]
     if dmg["ok"]:
-        lines.append("Damage: none")
+        lines.append("Damage: none" + (f" (but {len(flights)} flights in one file, see Flights)" if len(flights) > 1
+                                       else ""))
     else:
         lines.append(f"Damage: {len(dmg['regions'])} region(s), {dmg['damaged_bytes']} bytes skipped")
         for d in dmg["regions"]:
@@ -345,7 +398,16 @@ def format_summary(s: dict) -> str:
     b = s["metrics_basis"]
     lines.append(f"Metrics (windows and z_d: {b['source']}; wind {_fmt(b['wind_start_s'])}-{_fmt(b['wind_end_s'])} s, "
                  f"z_d {_fmt(b['z_d_m'])} m):")
-    m = s["metrics"]
+    if len(flights) > 1:
+        for f in flights:
+            lines.append(f"  flight {f['index'] + 1}:")
+            _metric_lines(f["metrics"], lines, "    ")
+    else:
+        _metric_lines(s["metrics"], lines, "  ")
+    return "\n".join(lines)
+
+
+def _metric_lines(m: dict, lines: list[str], indent: str) -> None:
     for k, v in m.items():
         if k == "unavailable":
             continue
@@ -353,12 +415,11 @@ def format_summary(s: dict) -> str:
             v = ", ".join(f"{sk} {_fmt(sv)}" for sk, sv in v.items())
         else:
             v = _fmt(v)
-        lines.append(f"  {k:<26} {v}")
+        lines.append(f"{indent}{k:<26} {v}")
     if m["unavailable"]:
-        lines.append("Unavailable metrics:")
+        lines.append(f"{indent[:-2]}Unavailable metrics:")
         for k, why in m["unavailable"].items():
-            lines.append(f"  {k:<26} {why}")
-    return "\n".join(lines)
+            lines.append(f"{indent}{k:<26} {why}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -368,12 +429,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scenario (name or TOML) for the metric windows; default: scenario.toml next to the log")
 
 
-def scenario_for_log(log: Path, explicit: str | None) -> Scenario | None:
-    """--scenario if given, else a scenario.toml in the log's folder, else None."""
+def scenario_for_log(log: Path, explicit: str | None, warn: Callable[[str], None] | None = None) -> Scenario | None:
+    """--scenario if given (a bad one is a ConfigError), else a scenario.toml in the log's folder,
+    else None. A bad scenario.toml beside the log is not the user's input: ``warn`` gets one line
+    and the defaults are used (None)."""
     if explicit:
         return load_scenario(explicit)
     beside = log.parent / "scenario.toml"
-    return load_scenario(beside) if beside.is_file() else None
+    if not beside.is_file():
+        return None
+    try:
+        return load_scenario(beside)
+    except ConfigError as exc:
+        if warn is not None:
+            warn(f"ignoring {beside} ({str(exc).splitlines()[0]}); metric windows from the log or the defaults")
+        return None
+
+
+def metrics_json_beside(log: Path) -> dict | None:
+    """metrics.json next to the log (what `skyservo run` decided), or None if absent or unreadable."""
+    try:
+        data = json.loads((log.parent / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
 
 
 def progress_enabled(stream: Any) -> bool:
@@ -385,9 +464,17 @@ def main(args: argparse.Namespace) -> int:
     if not args.log.is_file():
         print(f"skyservo inspect: {args.log}: no such file", file=sys.stderr)
         return 2
-    scenario = scenario_for_log(args.log, args.scenario)
+    scenario = scenario_for_log(args.log, args.scenario,
+                                warn=lambda text: print(f"skyservo inspect: warning: {text}", file=sys.stderr))
     summary = summarize_file(args.log, scenario, progress=stderr_progress(
         f"reading {args.log.name}", sys.stderr, progress_enabled(sys.stderr)))
+    if not summary["is_tlog"]:
+        print(f"skyservo inspect: {args.log}: {NOT_A_TLOG}", file=sys.stderr)
+        return 2
+    saved = metrics_json_beside(args.log) if args.log.name == "flight.tlog" else None
+    if saved is not None and saved.get("verdict"):
+        summary["verdict"] = saved["verdict"]
+        summary["verdict_source"] = "from metrics.json: what skyservo run decided"
     text = json.dumps(json_safe(summary), indent=2, allow_nan=False) if args.json else format_summary(summary)
     try:
         print(text)

@@ -298,6 +298,105 @@ def read_tlog(path: str | os.PathLike, progress: Callable[[int, int], None] | No
     return Tlog(Path(path), records, reader.stats)
 
 
+NOT_A_TLOG = "not a tlog (no valid MAVLink frame found)"
+RESTART_BACKWARDS_S = 1.0    # [s] a clock going back further than this starts a new flight
+TRUTH_COMPID = 25            # flightcore.wire.TRUTH_COMPID (kept local: this module reads any tlog)
+TRUTH_ARRAY_ID = 1
+
+
+def is_tlog(stats: ReadStats) -> bool:
+    """False for a non-empty file in which not one valid record was found (random bytes, a text file)."""
+    return stats.size_bytes == 0 or stats.records > 0
+
+
+class FlightSplitter:
+    """Finds where a log holds a new flight (pure: fed one record at a time, no I/O).
+
+    ``cat a.tlog b.tlog > c.tlog`` (and MAVProxy's ``--append-log``) puts several flights in one
+    file. A record starts a new flight when
+
+    * the log's wall time goes back by more than :data:`RESTART_BACKWARDS_S`,
+    * the vehicle's boot time (``time_boot_ms`` of any message from a source that sent an
+      autopilot HEARTBEAT) goes back by more than that: the vehicle rebooted, or
+    * the simulation time of the plant's truth (DEBUG_FLOAT_ARRAY array_id 1, compid 25) goes
+      back by more than that: a new simulation.
+
+    Companions and GCSs are not watched (a restarted companion is the same flight). The
+    boundary is the record where the step is seen; the few records of the new flight logged
+    before it (a heartbeat, say) stay with the previous flight.
+    """
+
+    def __init__(self) -> None:
+        self._reset()
+        self.wall_max: float | None = None
+
+    def _reset(self) -> None:
+        self._autopilots: set[tuple[int, int]] = set()
+        self._boot_ms: dict[tuple[int, int], int] = {}
+        self._sim_us: int | None = None
+
+    def feed(self, rec: Record) -> str | None:
+        """None, or why ``rec`` starts a new flight (state is reset then)."""
+        why = self._check(rec)
+        if why is not None:
+            self._reset()
+            self._check(rec)
+        self.wall_max = rec.wall_time_s if self.wall_max is None or why else max(self.wall_max, rec.wall_time_s)
+        return why
+
+    def _check(self, rec: Record) -> str | None:
+        msg = rec.msg
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.wall_max is not None and rec.wall_time_s < self.wall_max - RESTART_BACKWARDS_S:
+            return f"log time goes back {self.wall_max - rec.wall_time_s:.1f} s"
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT":
+            if msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.type not in (
+                    mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
+                self._autopilots.add(src)
+        elif mtype == "DEBUG_FLOAT_ARRAY" and src[1] == TRUTH_COMPID and msg.array_id == TRUTH_ARRAY_ID:
+            t = int(msg.time_usec)
+            if self._sim_us is not None and t < self._sim_us - RESTART_BACKWARDS_S * 1e6:
+                return f"simulation time goes back from {self._sim_us * 1e-6:.2f} s to {t * 1e-6:.2f} s"
+            self._sim_us = t if self._sim_us is None else max(self._sim_us, t)
+        if src in self._autopilots:
+            boot = getattr(msg, "time_boot_ms", None)
+            if isinstance(boot, int):
+                last = self._boot_ms.get(src)
+                if last is not None and boot < last - RESTART_BACKWARDS_S * 1e3:
+                    return (f"vehicle {src[0]}/{src[1]} boot time goes back from {last / 1e3:.2f} s to "
+                            f"{boot / 1e3:.2f} s (a new boot)")
+                self._boot_ms[src] = boot if last is None else max(last, boot)
+        return None
+
+
+@dataclass(frozen=True)
+class FlightSpan:
+    """One flight of a log: its records, the byte offset where it starts and why it was split off."""
+
+    index: int
+    offset: int
+    reason: str | None
+    records: list[Record]
+
+
+def split_flights(records: Iterator[Record] | list[Record]) -> list[FlightSpan]:
+    """The flights of a log in file order (one, unless :class:`FlightSplitter` sees a restart)."""
+    splitter = FlightSplitter()
+    flights: list[FlightSpan] = []
+    current: list[Record] = []
+    start, reason = 0, None
+    for rec in records:
+        why = splitter.feed(rec)
+        if why is not None and current:
+            flights.append(FlightSpan(len(flights), start, reason, current))
+            current, start, reason = [], rec.offset, why
+        current.append(rec)
+    if current or not flights:
+        flights.append(FlightSpan(len(flights), start, reason, current))
+    return flights
+
+
 def stderr_progress(label: str, stream: Any, enabled: bool) -> Callable[[int, int], None] | None:
     """A progress callback printing ``label NN%`` on one line of ``stream``, or None if disabled.
 

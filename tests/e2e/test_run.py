@@ -189,7 +189,10 @@ def test_run_leaves_the_run_folder_and_prints_the_metrics(loop):
     assert expected.wind.seeds != load_scenario("paper").wind.seeds
     # metrics.json has every key of DESIGN §5, and the table on stdout shows exactly it.
     assert set(METRIC_KEYS) <= set(loop.metrics)
-    assert loop.proc.stdout.strip() == format_metrics(loop.metrics)
+    assert loop.metrics["verdict"] == "ok" and loop.metrics["failsafes"] == []
+    table = {k: v for k, v in loop.metrics.items() if k not in ("failsafes", "verdict")}
+    assert loop.proc.stdout.strip() == format_metrics(table)
+    assert loop.proc.stderr.strip().splitlines()[-1].startswith("skyservo run: done (exit 0); logs and metrics in")
     assert loop.metrics["duration_s"] == pytest.approx(LOOP_S, abs=0.021)
     # Not a terminal (captured): no progress line even without --no-progress.
     assert "\r[" not in loop.proc.stderr and "rtf" not in loop.proc.stderr
@@ -280,8 +283,9 @@ def test_another_seed_differs_once_the_wind_starts(loop, other_seed):
     # Same until the wind starts (the seeds only feed the wind), then different within 0.5 s.
     cut = lockstep_held_until_ms(loop, other_seed)
     assert a[first][0] >= min(WIND_START * 1000, cut)
-    if cut > WIND_START * 1000 + 500:
-        assert a[first][0] <= WIND_START * 1000 + 500
+    # Different wind from the wind start on: they differ within 0.5 s of it whatever lockstep did
+    # (a stall before it can only make them differ earlier).
+    assert a[first][0] <= WIND_START * 1000 + 500
     assert other_seed.metrics["offboard_time_s"] >= 15.0 - 2.0
 
 
@@ -357,7 +361,8 @@ def test_a_killed_companion_is_reported_and_the_plant_fails_safe(tmp_path, capsy
 
 
 def test_a_restarted_companion_re_engages_and_tracks_again(tmp_path, capsys):
-    from skyservo.run import EXIT_OK, fly
+    from skyservo.run import EXIT_FAILSAFE, fly
+    from skyservo.supervise import Verdict
 
     # The target does not rotate here. With the paper's 0.1 rad/s it turns on while the vehicle
     # holds, the new companion re-engages with that yaw error (~0.9 rad after a 9 s restart),
@@ -370,9 +375,13 @@ def test_a_restarted_companion_re_engages_and_tracks_again(tmp_path, capsys):
     res = fly(sc, tmp_path, hook=_kill_at(2.0, True, state))
     capsys.readouterr()
     assert state.get("restarted") and state["failsafe_seen"]
-    assert res.code == EXIT_OK and res.failures == [], res
+    # Tracking again at the end, but the flight had a failsafe: not an "ok" flight.
+    assert res.code == EXIT_FAILSAFE and res.verdict is Verdict.FAILSAFE and res.failures == [], res
     msgs = tlog_messages(tmp_path / "flight.tlog")
     _, t_fs = _assert_offboard_loss_failsafe(msgs, sc.autopilot.offboard_loss_timeout)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["verdict"] == "failsafe" and [f["kind"] for f in saved["failsafes"]] == ["offboard_lost"]
+    assert saved["failsafes"][0]["time_s"] == pytest.approx(t_fs, abs=0.05)
     modes = vehicle_modes(msgs)
     assert modes[-3:] == [PX4_OFFBOARD, PX4_HOLD, PX4_OFFBOARD], modes
     tr = truth(tmp_path / "flight.tlog")
@@ -388,6 +397,82 @@ def test_a_restarted_companion_re_engages_and_tracks_again(tmp_path, capsys):
     end = tr.t >= sc.duration - 2.0
     assert xy[end].max() < 0.05 and alt[end].max() < 0.02
     assert on[i_back:].all() and tr["all_in_view"][i_back:].min() == 1.0
+
+
+def _pids(out: Path, role: str) -> list[int]:
+    return [pid for pid in live_processes_mentioning(str(out))
+            if f"skyservo.cli {role} " in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
+
+
+def test_a_frozen_companion_is_a_failed_flight_and_run_ends_soon_after_the_flight(tmp_path):
+    """SIGSTOP of the companion mid-flight: the plant fails safe and flies the rest in HOLD; run
+    reports the failsafe and the frozen child (exit 1, reason on the last line) and stops the
+    frozen companion within seconds (before: exit 0 "done", 35 s and a SIGKILL)."""
+    from skyservo.run import EXIT_CHILD_FAILED
+
+    out = tmp_path / "frozen"
+    env = {k: v for k, v in os.environ.items() if k != "CI"}
+    p = subprocess.Popen([*SKYSERVO, "run", "--out", str(out), "--duration", "14", "--no-progress",
+                          "--set", "wind.enabled=false"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 120
+        log = out / "companion.log"
+        while time.monotonic() < deadline and p.poll() is None:
+            if log.exists() and "offboard engaged: tracking" in log.read_text(errors="replace"):
+                break
+            time.sleep(0.1)
+        comp = _pids(out, "companion")
+        assert len(comp) == 1 and p.poll() is None, "the flight ended before the companion engaged"
+        os.kill(comp[0], signal.SIGSTOP)
+        while _pids(out, "plant") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        t_plant_end = time.monotonic()
+        stdout, stderr = p.communicate(timeout=60)
+        t_run_end = time.monotonic()
+    finally:
+        if p.poll() is None:
+            p.kill()
+        for pid in _pids(out, "companion"):
+            os.kill(pid, signal.SIGKILL)
+    assert t_run_end - t_plant_end < 6.0, t_run_end - t_plant_end      # bounded stop, not 15 s + kill
+    assert p.returncode == EXIT_CHILD_FAILED, stderr[-3000:]
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("skyservo run: FAILED (exit 1): companion was frozen (process state T"), last
+    assert "(failsafes: offboard_lost at t=" in last
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["verdict"] == "child-failed"
+    assert [f["kind"] for f in m["failsafes"]] == ["offboard_lost"]
+    assert 1.0 < m["failsafes"][0]["time_s"] < 14.0
+    assert "Failsafe: offboard lost" in m["failsafes"][0]["detail"]
+    assert m["duration_s"] == pytest.approx(14.0, abs=0.05)      # the rest was flown, in HOLD
+    assert live_processes_mentioning(str(out)) == []
+
+
+def test_a_full_disk_leaves_metrics_complete_or_absent_and_one_line(tmp_path):
+    """A 300 kB tmpfs as the run folder: the plant and companion die with ENOSPC; run reports it
+    in one last line and never leaves a 0-byte metrics.json (before: a traceback and 0 bytes)."""
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=300k", "tmpfs", str(mnt)], capture_output=True, text=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a small tmpfs here (needs root): {r.stderr.strip()}")
+    try:
+        out = mnt / "run"
+        proc = run_cli(out, "--duration", "10", "--no-progress", timeout_s=120)
+        names = sorted(x.name for x in out.iterdir())
+        metrics = out / "metrics.json"
+        if metrics.exists():
+            json.loads(metrics.read_text())       # complete
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("skyservo run: FAILED (exit 1): ") and "No space left on device" in last, last
+    assert not any(n.endswith(".tmp") for n in names), names
+    run_own = [ln for ln in proc.stderr.splitlines() if ln.startswith("Traceback")]
+    plant_tail = (proc.stderr.count("last lines of"))
+    assert len(run_own) <= plant_tail        # tracebacks only inside the children's quoted log tails
 
 
 # ------------------------------------------------------------------------------------------

@@ -152,6 +152,15 @@ def test_write_atomic_replaces_the_whole_file_and_leaves_no_temporary(tmp_path):
     write_atomic(p, b"\x00\x01")
     assert p.read_bytes() == b"\x00\x01"
     assert [x.name for x in tmp_path.iterdir()] == ["metrics.json"]
+    mask = os.umask(0o027)
+    try:
+        write_atomic(tmp_path / "new.toml", "x")        # a new file: 0o666 & ~umask, as open() gives
+        assert (tmp_path / "new.toml").stat().st_mode & 0o777 == 0o640
+        (tmp_path / "new.toml").chmod(0o604)
+        write_atomic(tmp_path / "new.toml", "y")        # a replaced file keeps its mode
+        assert (tmp_path / "new.toml").stat().st_mode & 0o777 == 0o604
+    finally:
+        os.umask(mask)
 
 
 def test_write_atomic_on_a_full_disk_is_complete_or_absent(tmp_path):

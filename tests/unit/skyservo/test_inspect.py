@@ -188,3 +188,105 @@ def test_progress_off_under_ci(monkeypatch):
 def test_streaming_summary_equals_in_memory(scripted_flight):
     s = scripted_flight.scenario
     assert insp.summarize_file(scripted_flight.path, s) == insp.summarize(read_tlog(scripted_flight.path), s)
+
+
+# ------------------------------------------------------------------------------------------
+# logs that are not what they seem
+
+
+def _shifted(lb, dt_s: float):
+    """The scripted flight recorded again dt_s later (a new boot: boot and simulation times from 0)."""
+    b = lb.TlogBuilder()
+    lb.build_scripted(b)
+    b.records = [(t + dt_s, frame, name) for t, frame, name in b.records]
+    return b
+
+
+@pytest.mark.parametrize("dt_s", [0.0, 3600.0])
+def test_two_appended_flights_are_reported_separately(lb, scripted_flight, tmp_path, capsys, dt_s):
+    # `cat a.tlog b.tlog > c.tlog` (MAVProxy --append-log): dt 0 -> the log time goes back 30 s at
+    # the join; dt 1 h -> the log time goes on, but the vehicle's boot time and the simulation
+    # time restart. Before: one 19.7 s... flight, "Damage: none", metrics of the first one only.
+    second = _shifted(lb, dt_s).write(tmp_path / "b.tlog")
+    joined = tmp_path / "run" / "c.tlog"
+    joined.parent.mkdir()
+    joined.write_bytes(scripted_flight.path.read_bytes() + second.read_bytes())
+    assert insp.main(_args(joined, json_out=True, scenario=None)) == 0
+    out = json.loads(capsys.readouterr().out)
+    flights = out["flights"]
+    assert len(flights) == 2
+    assert flights[0]["offset"] == 0 and flights[0]["restart"] is None
+    size_a = scripted_flight.path.stat().st_size
+    # the split is where the step is seen: at the join (dt 0) or within the first records after it
+    assert size_a <= flights[1]["offset"] <= size_a + 400
+    assert ("log time goes back" if dt_s == 0 else "goes back") in flights[1]["restart"]
+    for f in flights:   # each flight has the metrics of the scripted flight on its own
+        assert f["sim_duration_s"] == pytest.approx(30.0)
+        for key in ("duration_s", "offboard_time_s", "thrust_max_n", "rtf"):
+            assert f["metrics"][key] == pytest.approx(scripted_flight.expected[key], rel=1e-6), key
+    capsys.readouterr()
+    assert insp.main(_args(joined)) == 0
+    text = capsys.readouterr().out
+    assert "Flights: 2 in this file" in text and "flight 2: from byte" in text
+    assert "Damage: none (but 2 flights in one file, see Flights)" in text
+
+
+def test_a_companion_restart_is_not_a_new_flight(lb, tmp_path):
+    # the companion's own clock restarting (compid 191) is one flight: only the vehicle and truth count
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from skyservo.tlog import split_flights
+
+    b = lb.TlogBuilder()
+    for k in range(200):
+        b.add_truth(lb.W0 + k / 50, k * 20000, {"t": k / 50})
+        b.add(lb.W0 + k / 50, mavlink.MAVLink_set_attitude_target_message((k % 100) * 20, 1, 1, 7, [1, 0, 0, 0],
+                                                                          0, 0, 0, 0.5), compid=191)
+    assert len(split_flights(read_tlog(b.write(tmp_path / "x.tlog")).records)) == 1
+
+
+@pytest.mark.parametrize("content", [bytes(range(256)) * 40, b"hello, this is a text file\n" * 50])
+def test_random_bytes_are_not_a_tlog_exit_2(tmp_path, capsys, content):
+    import random
+
+    p = tmp_path / "noise.tlog"
+    p.write_bytes(bytes(random.Random(4).randrange(256) for _ in range(20000)) if len(content) > 2000 else content)
+    assert insp.main(_args(p)) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"skyservo inspect: {p}: not a tlog (no valid MAVLink frame found)"
+
+
+def test_a_bad_scenario_beside_the_log_warns_in_one_line_and_goes_on(scripted_flight, capsys):
+    (scripted_flight.path.parent / "scenario.toml").write_text("duration = -1\n")
+    assert insp.main(_args(scripted_flight.path, json_out=True)) == 0
+    captured = capsys.readouterr()
+    warn = [ln for ln in captured.err.splitlines() if "warning" in ln]
+    assert len(warn) == 1 and "ignoring" in warn[0] and "duration = -1.0 out of range" in warn[0]
+    out = json.loads(captured.out)
+    assert out["metrics_basis"]["source"] != "scenario"
+
+
+def test_inspect_shows_the_failsafes_and_the_verdict_of_run(lb, tmp_path, capsys):
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    b = lb.TlogBuilder()
+    for k in range(300):
+        t = k / 50
+        if k % 50 == 0:
+            b.add(lb.W0 + t, mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, lb.PX4, lb.ARMED,
+                                                               lb.OFFBOARD if t < 3 else lb.HOLD, 4, 3))
+        b.add_truth(lb.W0 + t, k * 20000, {"t": t})
+        if k == 140:
+            b.add(lb.W0 + t, mavlink.MAVLink_statustext_message(2, b"Failsafe: offboard lost (no setpoint for 1.01 s",
+                                                                0, 0))
+    (tmp_path / "metrics.json").write_text('{"verdict": "child-failed"}')
+    path = b.write(tmp_path / "flight.tlog")
+    assert insp.main(_args(path)) == 0
+    text = capsys.readouterr().out
+    assert "Failsafes:\n  t=2.8 s  offboard_lost   Failsafe: offboard lost (no setpoint for 1.01 s; mode OFFBOARD -> LOITER" \
+        in text
+    assert "Verdict: child-failed (from metrics.json: what skyservo run decided)" in text
+    (tmp_path / "metrics.json").unlink()
+    assert insp.main(_args(path, json_out=True)) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["verdict"] == "failsafe" and out["failsafes"][0]["kind"] == "offboard_lost"
