@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from flightcore import wire
 from flightcore.config import Scenario, load_scenario
 from flightcore.errors import ConfigError
-from skyservo import modes
+from flightcore.mavlink import modes
 from skyservo.metrics import compute_metrics, failsafes, resolve_windows
 from skyservo.series import WALL_TO_SIM_MARGIN_S, LogSeries, SeriesCollector, wall_to_sim  # noqa: F401
 from skyservo.tlog import NOT_A_TLOG, FlightSplitter, ReadStats, Record, Tlog, TlogReader, is_tlog, stderr_progress

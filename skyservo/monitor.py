@@ -16,44 +16,20 @@ import time
 from typing import Any, TextIO
 
 from flightcore import wire
+from flightcore.mavlink import modes
+from flightcore.mavlink.framing import FrameStats, iter_frames
+from skyservo.metrics import FAILSAFE_TEXT  # one definition: the tlog reading and the live link agree
 
 RCVBUF_BYTES = 4 << 20      # GCS-link socket receive buffer
-from skyservo.metrics import FAILSAFE_TEXT  # noqa: E402  (one definition: the tlog reading and the live link agree)
-
-
-def split_frames(datagram: bytes) -> list[tuple[int, int, int, bytes]]:
-    """MAVLink 1/2 frames in a UDP datagram as (sysid, compid, msgid, frame bytes).
-
-    Only the header is read (no CRC, no payload decoding); a truncated or unknown start ends
-    the walk, so garbage costs nothing.
-    """
-    frames = []
-    pos, n = 0, len(datagram)
-    while pos + 8 <= n:
-        magic = datagram[pos]
-        if magic == 0xFD and pos + 12 <= n:
-            plen, incompat = datagram[pos + 1], datagram[pos + 2]
-            size = 12 + plen + (13 if incompat & 0x01 else 0)
-            sysid, compid = datagram[pos + 5], datagram[pos + 6]
-            msgid = datagram[pos + 7] | datagram[pos + 8] << 8 | datagram[pos + 9] << 16
-        elif magic == 0xFE:
-            plen = datagram[pos + 1]
-            size = 8 + plen
-            sysid, compid, msgid = datagram[pos + 3], datagram[pos + 4], datagram[pos + 5]
-        else:
-            break
-        if pos + size > n:
-            break
-        frames.append((sysid, compid, msgid, datagram[pos:pos + size]))
-        pos += size
-    return frames
 
 
 class Progress:
     """The plant's GCS link, read as a ground station: simulation time, markers, mode, failsafes.
 
     Binds a loopback UDP port itself (``port``: give it to the plant as ``--gcs udpout:...``).
-    Datagrams are split by header only; the newest truth sample and every vehicle HEARTBEAT and
+    Datagrams are split into frames by the MAVLink layer's header-only framing
+    (:func:`flightcore.mavlink.framing.iter_frames`, garbage skipped and counted in
+    ``frame_stats``); the newest truth sample and every vehicle HEARTBEAT and
     STATUSTEXT are decoded, so a fast plant costs this process little CPU.
 
     Attributes: ``t_sim`` [s], ``markers`` (0..4), ``custom_mode`` (last vehicle HEARTBEAT),
@@ -87,6 +63,7 @@ class Progress:
         self.offboard_seen = False
         self.texts: list[tuple[float, str]] = []
         self.wall0: float | None = None
+        self.frame_stats = FrameStats()      # what the framing skipped (garbage, partial frames)
         self._last_print = -math.inf
         self._printed = False
 
@@ -97,8 +74,6 @@ class Progress:
             return None
 
     def poll(self) -> None:
-        from skyservo import modes
-
         M = self._mavlink
         last_truth = None
         for _ in range(self.MAX_DATAGRAMS_PER_POLL):
@@ -108,7 +83,8 @@ class Progress:
                 break
             except OSError:
                 continue
-            for sysid, compid, msgid, frame in split_frames(data):
+            for fr in iter_frames(data, self.frame_stats):
+                sysid, compid, msgid, frame = fr.sysid, fr.compid, fr.msgid, fr.data
                 if sysid != wire.VEHICLE_SYSID:
                     continue
                 if msgid == M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY and compid == wire.TRUTH_COMPID:

@@ -32,7 +32,7 @@ import numpy as np
 from flightcore import wire
 from flightcore.errors import FrameError
 from flightcore.frames import euler_from_quat
-from skyservo import modes
+from flightcore.mavlink import modes
 from skyservo.tlog import Record
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import logging
 import mmap
 import os
-import struct
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,12 +28,17 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightcore.mavlink import framing
+from flightcore.mavlink import tlog as tlog_format
+
 log = logging.getLogger(__name__)
 
-TIMESTAMP = struct.Struct(">Q")
-MAGIC_V1 = 0xFE
-MAGIC_V2 = 0xFD
-SIGNATURE_LEN = 13
+# The record format and the frame boundaries are the MAVLink layer's (flightcore.mavlink.tlog,
+# flightcore.mavlink.framing); this module adds the damage handling on top.
+TIMESTAMP = tlog_format.STAMP
+MAGIC_V1 = framing.MAVLINK1_MAGIC
+MAGIC_V2 = framing.MAVLINK2_MAGIC
+SIGNATURE_LEN = framing.SIGNATURE_LEN
 # A timestamp further than this from the last good one is taken as damage (µs).
 MAX_TIMESTAMP_JUMP_US = 86_400 * 1_000_000
 
@@ -94,28 +98,29 @@ class ReadStats:
 
 
 def encode_record(wall_time_s: float, frame: bytes) -> bytes:
-    """One tlog record: the wall time [s] as big-endian µs followed by the raw frame."""
-    return TIMESTAMP.pack(int(round(wall_time_s * 1e6))) + bytes(frame)
+    """One tlog record: the wall time [s] as big-endian µs (the layer's one timestamp rule,
+    :func:`flightcore.mavlink.tlog.stamp_us`) followed by the raw frame."""
+    return tlog_format.encode_record(frame, wall_time_s)
 
 
 def _frame_length(buf: Any, pos: int, end: int) -> tuple[int | None, str]:
-    """Length of the MAVLink frame starting at ``pos`` from its header, or (None, why)."""
+    """Length of the MAVLink frame starting at ``pos`` from its header, or (None, why).
+
+    The length is the layer's (:func:`flightcore.mavlink.framing.frame_length`); on top of it a
+    tlog record is damage when its header is cut or sets incompat_flags bits MAVLink 2 does not
+    define (only bit 0, signed, exists).
+    """
     if pos >= end:
         return None, "no frame after the timestamp"
     magic = buf[pos]
-    if magic == MAGIC_V2:
-        if pos + 10 > end:
-            return None, "truncated MAVLink 2 header"
-        plen = buf[pos + 1]
-        incompat = buf[pos + 2]
-        if incompat & ~0x01:
-            return None, f"unknown incompat_flags 0x{incompat:02x}"
-        return 10 + plen + 2 + (SIGNATURE_LEN if incompat & 0x01 else 0), ""
-    if magic == MAGIC_V1:
-        if pos + 6 > end:
-            return None, "truncated MAVLink 1 header"
-        return 6 + buf[pos + 1] + 2, ""
-    return None, f"invalid MAVLink start byte 0x{magic:02x}"
+    if magic not in (MAGIC_V1, MAGIC_V2):
+        return None, f"invalid MAVLink start byte 0x{magic:02x}"
+    header = framing.MAVLINK2_HEADER_LEN if magic == MAGIC_V2 else framing.MAVLINK1_HEADER_LEN
+    if pos + header > end:
+        return None, f"truncated MAVLink {2 if magic == MAGIC_V2 else 1} header"
+    if magic == MAGIC_V2 and buf[pos + 2] & ~framing.INCOMPAT_SIGNED:
+        return None, f"unknown incompat_flags 0x{buf[pos + 2]:02x}"
+    return framing.frame_length(buf, pos), ""
 
 
 class _Parser:

@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from flightcore.config import dump_scenario
 from skyservo import inspect as insp
-from skyservo import modes
+from flightcore.mavlink import modes
 from skyservo.metrics import METRIC_KEYS, compute_metrics
 from skyservo.tlog import read_tlog
 

@@ -373,26 +373,6 @@ def _text_frame(text: str) -> bytes:
     return sink.buf
 
 
-def test_split_frames_reads_headers_of_v2_v1_and_concatenated_frames():
-    from pymavlink.dialects.v20 import ardupilotmega as M
-
-    hb, truth = _heartbeat_frame(6 << 16), _truth_frame(1.5, 4)
-    frames = run.split_frames(hb + truth)
-    assert [(s, c, i) for s, c, i, _ in frames] == [(1, 1, M.MAVLINK_MSG_ID_HEARTBEAT),
-                                                    (1, wire.TRUTH_COMPID, M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)]
-    assert frames[0][3] == hb and frames[1][3] == truth
-    # MAVLink 1: 0xFE, len, seq, sys, comp, msgid, payload, crc
-    v1 = bytes([0xFE, 3, 0, 1, 1, 0]) + b"abc" + b"\0\0"
-    assert run.split_frames(v1) == [(1, 1, 0, v1)]
-    # a signed v2 frame carries 13 more bytes
-    signed = bytes([0xFD, 2, 0x01, 0, 0, 1, 1, 0, 0, 0]) + b"xy" + b"\0\0" + bytes(13)
-    assert run.split_frames(signed)[0][3] == signed
-    # truncated or garbage: the walk stops, nothing is invented
-    assert run.split_frames(hb[:-1]) == []
-    assert run.split_frames(b"\x00garbage" + hb) == []
-    assert [f[3] for f in run.split_frames(hb + b"\x55\x55")] == [hb]
-
-
 @pytest.mark.integration
 def test_progress_reads_time_markers_mode_and_failsafes_from_the_gcs_link():
     import io
@@ -404,14 +384,17 @@ def test_progress_reads_time_markers_mode_and_failsafes_from_the_gcs_link():
             dest = ("127.0.0.1", prog.port)
             for k in range(1, 6):
                 tx.sendto(_truth_frame(0.02 * k, 3 if k < 5 else 4), dest)
-            tx.sendto(_heartbeat_frame(6 << 16), dest)
+            # garbage, then a heartbeat and a truth sample in one datagram: the layer's framing
+            # skips to the next start byte (a header-only walk that stopped at garbage lost them)
+            tx.sendto(b"\x00\x55junk" + _heartbeat_frame(6 << 16) + _truth_frame(0.12, 4), dest)
             tx.sendto(b"\xfd\x09garbage", dest)
             end = time.monotonic() + 5
             while prog.custom_mode is None and time.monotonic() < end:
                 prog.poll()
                 time.sleep(0.01)
-            assert prog.t_sim == pytest.approx(0.10, abs=1e-6) and prog.markers == 4   # the newest sample
+            assert prog.t_sim == pytest.approx(0.12, abs=1e-6) and prog.markers == 4   # the newest sample
             assert prog.offboard and prog.offboard_seen and prog.custom_mode == 6 << 16
+            assert prog.frame_stats.garbage_runs >= 1
             t_before = time.monotonic()
             assert not prog.failsafe_since(t_before)
             tx.sendto(_text_frame("mode OFFBOARD"), dest)
