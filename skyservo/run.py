@@ -70,6 +70,8 @@ RUN_FILES = ("flight.tlog", "companion.tlog", "scenario.toml", "companion-scenar
 POLL_S = 0.05              # [s of wall time] between looks at the children and the GCS link
 FAILSAFE_SETTLE_S = 1.2    # [s of wall time] after the failsafe text: its HEARTBEAT (1 Hz) is in the tlog
 FROZEN_STATES = ("T", "t")  # /proc state of a stopped (SIGSTOP) or traced child
+FLIGHT_END_SLACK_S = 0.03  # [s sim] the flight has ended when the GCS link's truth time is this close to the duration
+PLANT_EXIT_GRACE_S = 3.0   # [s wall] for the plant to exit by itself after the flight's end
 EPILOG = ("exit codes: 0 flown (no failsafe, children ended cleanly); 1 a child failed (exited non-zero, "
           "ended early, frozen or killed); 2 bad configuration or run folder; 3 the vehicle crashed; "
           "4 the autopilot went to failsafe; 130 interrupted (Ctrl-C); 143 terminated (SIGTERM). "
@@ -276,8 +278,17 @@ def _fly_locked(scenario: Scenario, out: Path, realtime: bool, progress: bool, w
 
     interrupted: BaseException | None = None
     ended_early: set[str] = set()
+    asked: set[str] = set()          # children asked to stop at the flight's end (SIGINT + SIGCONT)
     frozen: dict[str, str] = {}
     stops: dict[str, StopResult] = {}
+    flight_end: float | None = None
+
+    def note_frozen() -> None:
+        for name, p in procs.items():
+            state = process_state(p.pid) if p.poll() is None else None
+            if state in FROZEN_STATES:
+                frozen.setdefault(name, state)
+
     try:
         for name in CHILDREN:
             procs[name] = start_child(name, cmds[name], out, env)
@@ -288,7 +299,21 @@ def _fly_locked(scenario: Scenario, out: Path, realtime: bool, progress: bool, w
                 hook(procs, prog, cmds)
             if procs["plant"].poll() is not None:
                 break
-            comp_rc = procs["companion"].poll()
+            now = time.monotonic()
+            if flight_end is None and prog.t_sim >= scenario.duration - FLIGHT_END_SLACK_S:
+                # The flight is over: the companion has nothing left to do. Stopping it now (not
+                # after the plant exits) also frees a plant whose shutdown waits on a frozen peer.
+                flight_end = now
+                note_frozen()
+                if procs["companion"].poll() is None:
+                    procs["companion"].send_signal(signal.SIGINT)
+                    procs["companion"].send_signal(signal.SIGCONT)
+                    asked.add("companion")
+            if flight_end is not None and now - flight_end > PLANT_EXIT_GRACE_S:
+                stream.write(f"\nskyservo run: the plant has not exited {PLANT_EXIT_GRACE_S:g} s after the flight's "
+                             "end; stopping it\n")
+                break
+            comp_rc = procs["companion"].poll() if "companion" not in asked else None
             if comp_rc is not None:
                 ended_early.add("companion")
                 fail("companion", comp_rc)
@@ -303,10 +328,7 @@ def _fly_locked(scenario: Scenario, out: Path, realtime: bool, progress: bool, w
         interrupted = exc
     finally:
         with signals_held():   # a second Ctrl-C must not leave a child half-stopped
-            for name, p in procs.items():
-                state = process_state(p.pid) if p.poll() is None else None
-                if state in FROZEN_STATES:
-                    frozen[name] = state
+            note_frozen()
             stops = stop_all(procs)
         prog.close()
     plant_rc = stops["plant"].returncode if "plant" in stops else None
@@ -314,6 +336,8 @@ def _fly_locked(scenario: Scenario, out: Path, realtime: bool, progress: bool, w
     result.returncodes = {"plant": plant_rc, "companion": comp_rc}
     interrupted_code = getattr(interrupted, "exit_code", EXIT_INTERRUPTED) if interrupted is not None else None
     if interrupted_code is None:
+        stops = {k: (StopResult(st.returncode, signal.SIGINT) if k in asked and st.needed is None else st)
+                 for k, st in stops.items()}
         _classify_children(stops, ended_early, frozen, fail, short)
     metrics = _metrics(out, scenario)
     crashed = plant_rc == PLANT_EXIT_CRASH or bool((metrics or {}).get("crashed"))

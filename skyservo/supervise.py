@@ -106,7 +106,7 @@ def classify(*, interrupted_code: int | None, crashed: bool, crash_reason: str |
                    for f in failsafes)
     also = f" (failsafes: {fs})" if fs else ""
     if interrupted_code is not None:
-        what = "terminated (SIGTERM)" if interrupted_code == EXIT_TERMINATED else "interrupted (Ctrl-C)"
+        what = "stopped by SIGTERM" if interrupted_code == EXIT_TERMINATED else "stopped by Ctrl-C (SIGINT)"
         return Outcome(Verdict.INTERRUPTED, interrupted_code, what + also)
     if crashed:
         return Outcome(Verdict.CRASHED, EXIT_CRASHED, (crash_reason or "the vehicle crashed") + also)

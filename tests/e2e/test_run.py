@@ -409,6 +409,7 @@ def test_a_frozen_companion_is_a_failed_flight_and_run_ends_soon_after_the_fligh
     reports the failsafe and the frozen child (exit 1, reason on the last line) and stops the
     frozen companion within seconds (before: exit 0 "done", 35 s and a SIGKILL)."""
     from skyservo.run import EXIT_CHILD_FAILED
+    from skyservo.supervise import INT_WAIT_S, TERM_WAIT_S
 
     out = tmp_path / "frozen"
     env = {k: v for k, v in os.environ.items() if k != "CI"}
@@ -435,7 +436,8 @@ def test_a_frozen_companion_is_a_failed_flight_and_run_ends_soon_after_the_fligh
             p.kill()
         for pid in _pids(out, "companion"):
             os.kill(pid, signal.SIGKILL)
-    assert t_run_end - t_plant_end < 6.0, t_run_end - t_plant_end      # bounded stop, not 15 s + kill
+    # bounded stop (SIGINT + SIGCONT, SIGTERM, SIGKILL) plus the metrics; before: 15.3 s (10 s + 5 s + kill)
+    assert t_run_end - t_plant_end < INT_WAIT_S + TERM_WAIT_S + 2.5, t_run_end - t_plant_end
     assert p.returncode == EXIT_CHILD_FAILED, stderr[-3000:]
     last = stderr.strip().splitlines()[-1]
     assert last.startswith("skyservo run: FAILED (exit 1): companion was frozen (process state T"), last

@@ -100,8 +100,8 @@ FS = [{"time_s": 5.52, "kind": "offboard_lost", "detail": "..."}]
      "companion was frozen (failsafes: offboard_lost at t=5.52 s)"),
     ({"failsafes": FS, "child_failures": ["x"], "crashed": True, "crash_reason": "vehicle crashed: hard landing"},
      sv.Verdict.CRASHED, 3, "vehicle crashed: hard landing"),
-    ({"failsafes": FS, "crashed": True, "interrupted_code": 130}, sv.Verdict.INTERRUPTED, 130, "interrupted (Ctrl-C)"),
-    ({"interrupted_code": 143}, sv.Verdict.INTERRUPTED, 143, "terminated (SIGTERM)"),
+    ({"failsafes": FS, "crashed": True, "interrupted_code": 130}, sv.Verdict.INTERRUPTED, 130, "stopped by Ctrl-C (SIGINT)"),
+    ({"interrupted_code": 143}, sv.Verdict.INTERRUPTED, 143, "stopped by SIGTERM"),
 ])
 def test_classify_orders_interrupted_crashed_child_failed_failsafe(kw, verdict, code, needle):
     args = {"interrupted_code": None, "crashed": False, "crash_reason": None, "child_failures": [], "failsafes": []}
