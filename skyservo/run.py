@@ -329,15 +329,13 @@ def _fly_locked(scenario: Scenario, out: Path, realtime: bool, progress: bool, w
     finally:
         with signals_held():   # a second Ctrl-C must not leave a child half-stopped
             note_frozen()
-            stops = stop_all(procs)
+            stops = stop_all(procs, interrupted=asked)
         prog.close()
     plant_rc = stops["plant"].returncode if "plant" in stops else None
     comp_rc = stops["companion"].returncode if "companion" in stops else None
     result.returncodes = {"plant": plant_rc, "companion": comp_rc}
     interrupted_code = getattr(interrupted, "exit_code", EXIT_INTERRUPTED) if interrupted is not None else None
     if interrupted_code is None:
-        stops = {k: (StopResult(st.returncode, signal.SIGINT) if k in asked and st.needed is None else st)
-                 for k, st in stops.items()}
         _classify_children(stops, ended_early, frozen, fail, short)
     metrics = _metrics(out, scenario)
     crashed = plant_rc == PLANT_EXIT_CRASH or bool((metrics or {}).get("crashed"))

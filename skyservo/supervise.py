@@ -197,18 +197,23 @@ def _wait_all(procs: Iterable[subprocess.Popen], deadline: float) -> None:
 
 
 def stop_all(procs: Mapping[str, subprocess.Popen], int_wait_s: float = INT_WAIT_S,
-             term_wait_s: float = TERM_WAIT_S) -> dict[str, StopResult]:
+             term_wait_s: float = TERM_WAIT_S, interrupted: Iterable[str] = ()) -> dict[str, StopResult]:
     """Stop every child still running, together, within ``int_wait_s + term_wait_s`` (+ reaping).
 
-    SIGINT + SIGCONT, wait; SIGTERM + SIGCONT, wait; SIGKILL. Returns each child's
-    :class:`StopResult` (``needed`` None for a child that had already ended).
+    SIGINT + SIGCONT, wait; SIGTERM + SIGCONT, wait; SIGKILL. ``interrupted`` names children
+    that were sent SIGINT already: they are not sent a second one (a second SIGINT would
+    interrupt their orderly shutdown), only waited for. Returns each child's
+    :class:`StopResult` (``needed`` None for a child that had ended before any signal).
     """
-    needed: dict[str, signal.Signals | None] = {k: None for k in procs}
+    already = set(interrupted)
+    needed: dict[str, signal.Signals | None] = {k: (signal.SIGINT if k in already else None) for k in procs}
     running = {k: p for k, p in procs.items() if p.poll() is None}
     for sig, wait_s in ((signal.SIGINT, int_wait_s), (signal.SIGTERM, term_wait_s)):
         if not running:
             break
         for k, p in running.items():
+            if sig is signal.SIGINT and k in already:
+                continue
             _signal(p, sig)
             _signal(p, signal.SIGCONT)
             needed[k] = sig

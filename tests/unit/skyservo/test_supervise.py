@@ -169,3 +169,17 @@ def test_a_critical_heartbeat_without_a_text_is_a_failsafe_too(tmp_path, lb):
 def test_the_scripted_flight_has_no_failsafe(scripted_flight):
     # its mode change to HOLD comes with a text that is not one of the plant's failsafe texts
     assert failsafes(extract_series(TlogReader(scripted_flight.path))) == []
+
+
+def test_a_child_already_interrupted_is_not_sent_a_second_sigint(tmp_path):
+    # A second SIGINT would break into the child's orderly shutdown (the companion's hold request).
+    code = ("import sys, time\nprint('ready', file=sys.stderr, flush=True)\ntry:\n    time.sleep(60)\n"
+            "except KeyboardInterrupt:\n    print('stopping', file=sys.stderr, flush=True)\n"
+            "    try:\n        time.sleep(0.8)\n    except KeyboardInterrupt:\n        sys.exit(7)\n    sys.exit(0)\n")
+    p = _sleeper(tmp_path, "c", code)
+    p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + 5
+    while "stopping" not in (tmp_path / "c.stderr").read_text() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    res = sv.stop_all({"c": p}, int_wait_s=3.0, term_wait_s=1.0, interrupted={"c"})
+    assert res["c"] == sv.StopResult(0, signal.SIGINT)
