@@ -165,7 +165,10 @@ def test_inspect_json_metrics_equal_metrics_json(flown):
     assert res.returncode == 0, res.stderr[-2000:]
     summary = json.loads(res.stdout)
     written = json.loads((flown / "metrics.json").read_text())
-    assert summary["metrics"] == written
+    # metrics.json = the metrics inspect computes from the log, plus run's failsafes and verdict
+    assert summary["metrics"] == {k: v for k, v in written.items() if k not in ("failsafes", "verdict")}
+    assert summary["failsafes"] == [{**f, "flight": 0} for f in written["failsafes"]] == []
+    assert summary["verdict"] == written["verdict"] == "ok"
     assert summary["metrics_basis"]["source"] == "scenario"          # scenario.toml beside the log
     assert written["crashed"] is False and written["duration_s"] == pytest.approx(DURATION_S, abs=0.05)
     counts = {k: v["count"] for k, v in summary["message_counts"]["by_type"].items()}
