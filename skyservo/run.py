@@ -70,7 +70,7 @@ RUN_FILES = ("flight.tlog", "companion.tlog", "scenario.toml", "companion-scenar
 POLL_S = 0.05              # [s of wall time] between looks at the children and the GCS link
 FAILSAFE_SETTLE_S = 1.2    # [s of wall time] after the failsafe text: its HEARTBEAT (1 Hz) is in the tlog
 FROZEN_STATES = ("T", "t")  # /proc state of a stopped (SIGSTOP) or traced child
-FLIGHT_END_SLACK_S = 0.03  # [s sim] the flight has ended when the GCS link's truth time is this close to the duration
+FLIGHT_END_MAX_TOL_S = 1e-3  # [s sim] cap of flight_end_tolerance_s (far below one frame)
 PLANT_EXIT_GRACE_S = 3.0   # [s wall] for the plant to exit by itself after the flight's end
 EPILOG = ("exit codes: 0 flown (no failsafe, children ended cleanly); 1 a child failed (exited non-zero, "
           "ended early, frozen or killed); 2 bad configuration or run folder; 3 the vehicle crashed; "
@@ -166,6 +166,17 @@ def child_commands(out: Path, ports: Ports, realtime: bool) -> dict[str, list[st
     companion = base + ["companion", "--scenario", scenario, "--mavlink", f"udpin:127.0.0.1:{ports.companion}",
                         "--camera", f"zenoh:{wire.camera_key()}", "--zenoh-connect", zenoh, "--out", str(out)]
     return {"plant": plant, "companion": companion}
+
+
+def flight_end_tolerance_s(duration: float) -> float:
+    """How close the GCS link's truth time must come to the duration for the flight to have ended [s].
+
+    The truth carries time as float32 (relative error < 6e-8), so the last sample of a 14 s flight
+    reads 14.0 but one of 12.34 s may read 12.3399997; the sample before it is a whole frame
+    (>= 1 ms) earlier and never counts. Beyond ~1000 s float32 cannot say it, and the run waits
+    for the plant to exit instead.
+    """
+    return min(FLIGHT_END_MAX_TOL_S, 1e-6 * max(1.0, duration))
 
 
 def failsafe_grace_s(scenario: Scenario) -> float:
@@ -300,7 +311,7 @@ def _fly_locked(scenario: Scenario, out: Path, realtime: bool, progress: bool, w
             if procs["plant"].poll() is not None:
                 break
             now = time.monotonic()
-            if flight_end is None and prog.t_sim >= scenario.duration - FLIGHT_END_SLACK_S:
+            if flight_end is None and prog.t_sim >= scenario.duration - flight_end_tolerance_s(scenario.duration):
                 # The flight is over: the companion has nothing left to do. Stopping it now (not
                 # after the plant exits) also frees a plant whose shutdown waits on a frozen peer.
                 flight_end = now

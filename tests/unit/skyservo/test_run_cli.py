@@ -410,3 +410,16 @@ def test_progress_reads_time_markers_mode_and_failsafes_from_the_gcs_link():
     finally:
         prog.close()
     assert stream.getvalue().endswith("\n")
+
+
+@pytest.mark.parametrize("duration,outer_hz", [(14.0, 50), (12.34, 50), (80.0, 50), (5.0, 1000), (999.98, 50)])
+def test_the_flight_end_is_the_last_truth_sample_not_the_one_before(duration, outer_hz):
+    # run asks the companion to stop when the GCS link's truth time reaches the duration; one frame
+    # early would cut the last lockstep setpoint (and the determinism of the last frame).
+    import numpy as np
+
+    k_last = round(duration * outer_hz)
+    last, before = (float(np.float32(k / outer_hz)) for k in (k_last, k_last - 1))
+    tol = run.flight_end_tolerance_s(duration)
+    assert last >= duration - tol
+    assert before < duration - tol
