@@ -133,9 +133,76 @@ def test_the_run_folder_is_created_and_only_a_previous_runs_files_are_replaced(t
     for name in ("flight.tlog", "metrics.json", "companion.log", "notes.txt"):
         (out / name).write_text("old")
     (out / "plots").mkdir()
-    removed = run.clear_run_folder(out)
+    # a finished run (metrics.json, flight.tlog) is kept unless --overwrite
+    with pytest.raises(ConfigError, match=r"holds a finished run \(metrics.json\); give --overwrite"):
+        run.clear_run_folder(out)
+    assert (out / "flight.tlog").read_text() == "old"
+    removed = run.clear_run_folder(out, overwrite=True)
     assert sorted(removed) == ["companion.log", "flight.tlog", "metrics.json"]
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "plots"]
+
+
+def test_a_second_run_into_a_locked_folder_exits_2_naming_the_holder(tmp_path, capsys):
+    import os
+
+    from flightcore.run_folder import RunFolderLock
+    from skyservo import cli
+
+    out = tmp_path / "busy"
+    with RunFolderLock(out):
+        assert cli.main(["run", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("skyservo run: run folder") and f"is in use by PID {os.getpid()}" in err[-1]
+    assert sorted(p.name for p in out.iterdir()) == []          # nothing started, nothing written
+
+
+def test_a_finished_run_folder_exits_2_without_overwrite(tmp_path, capsys):
+    from skyservo import cli
+
+    (tmp_path / "metrics.json").write_text("{}")
+    assert cli.main(["run", "--out", str(tmp_path), "--no-progress"]) == 2
+    assert "holds a finished run (metrics.json); give --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "metrics.json").read_text() == "{}"
+
+
+@pytest.mark.parametrize("make", ["file", "under_file"])
+def test_an_out_that_is_a_file_or_under_one_is_one_line_exit_2(tmp_path, capsys, make):
+    from skyservo import cli
+
+    f = tmp_path / "f"
+    f.write_text("keep")
+    out = f if make == "file" else f / "run"
+    assert cli.main(["run", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("skyservo run: --out") and "file" in err[0]
+    assert f.read_text() == "keep" and sorted(p.name for p in tmp_path.iterdir()) == ["f"]
+
+
+def test_an_out_on_a_read_only_mount_is_one_line_exit_2(tmp_path, capsys):
+    import subprocess
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m,ro", "tmpfs", str(ro)], capture_output=True, text=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a read-only tmpfs here: {r.stderr.strip()}")
+    try:
+        from skyservo import cli
+
+        assert cli.main(["run", "--out", str(ro / "run"), "--no-progress"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "read-only file system" in err[0]
+    finally:
+        subprocess.run(["umount", "-l", str(ro)], check=False)
+
+
+def test_an_escaping_scenario_name_is_refused_before_a_folder_is_made(tmp_path, capsys, monkeypatch):
+    from skyservo import cli
+
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["run", "--set", 'name="x/../../../../escaped"', "--no-progress"]) == 2
+    assert "name = 'x/../../../../escaped' must be 1..64" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
 
 
 # ------------------------------------------------------------------------------------------
@@ -206,12 +273,16 @@ def test_exit_codes_are_documented_in_the_docstring_and_the_help():
     doc = " ".join(run.__doc__.split())
     for code, what in ((run.EXIT_OK, "flown"), (run.EXIT_CHILD_FAILED, "a child failed"),
                        (run.EXIT_CONFIG, "a bad configuration"), (run.EXIT_CRASHED, "the vehicle crashed"),
+                       (run.EXIT_FAILSAFE, "the autopilot went to failsafe"),
                        (run.EXIT_INTERRUPTED, "interrupted"), (run.EXIT_TERMINATED, "terminated")):
         assert f"{code} {what}" in doc
     p = argparse.ArgumentParser()
     run.add_arguments(p)
-    for code in (0, 1, 2, 3, 130, 143):
+    for code in (0, 1, 2, 3, 4, 130, 143):
         assert re.search(rf"\b{code} ", p.epilog)
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    for code in (0, 1, 2, 3, 4, 130, 143):
+        assert re.search(rf"\| `{code}` \|", readme), f"exit code {code} not in the README table"
 
 
 def test_help_matches_the_documented_synopsis(capsys):
@@ -302,26 +373,6 @@ def _text_frame(text: str) -> bytes:
     return sink.buf
 
 
-def test_split_frames_reads_headers_of_v2_v1_and_concatenated_frames():
-    from pymavlink.dialects.v20 import ardupilotmega as M
-
-    hb, truth = _heartbeat_frame(6 << 16), _truth_frame(1.5, 4)
-    frames = run.split_frames(hb + truth)
-    assert [(s, c, i) for s, c, i, _ in frames] == [(1, 1, M.MAVLINK_MSG_ID_HEARTBEAT),
-                                                    (1, wire.TRUTH_COMPID, M.MAVLINK_MSG_ID_DEBUG_FLOAT_ARRAY)]
-    assert frames[0][3] == hb and frames[1][3] == truth
-    # MAVLink 1: 0xFE, len, seq, sys, comp, msgid, payload, crc
-    v1 = bytes([0xFE, 3, 0, 1, 1, 0]) + b"abc" + b"\0\0"
-    assert run.split_frames(v1) == [(1, 1, 0, v1)]
-    # a signed v2 frame carries 13 more bytes
-    signed = bytes([0xFD, 2, 0x01, 0, 0, 1, 1, 0, 0, 0]) + b"xy" + b"\0\0" + bytes(13)
-    assert run.split_frames(signed)[0][3] == signed
-    # truncated or garbage: the walk stops, nothing is invented
-    assert run.split_frames(hb[:-1]) == []
-    assert run.split_frames(b"\x00garbage" + hb) == []
-    assert [f[3] for f in run.split_frames(hb + b"\x55\x55")] == [hb]
-
-
 @pytest.mark.integration
 def test_progress_reads_time_markers_mode_and_failsafes_from_the_gcs_link():
     import io
@@ -333,14 +384,17 @@ def test_progress_reads_time_markers_mode_and_failsafes_from_the_gcs_link():
             dest = ("127.0.0.1", prog.port)
             for k in range(1, 6):
                 tx.sendto(_truth_frame(0.02 * k, 3 if k < 5 else 4), dest)
-            tx.sendto(_heartbeat_frame(6 << 16), dest)
+            # garbage, then a heartbeat and a truth sample in one datagram: the layer's framing
+            # skips to the next start byte (a header-only walk that stopped at garbage lost them)
+            tx.sendto(b"\x00\x55junk" + _heartbeat_frame(6 << 16) + _truth_frame(0.12, 4), dest)
             tx.sendto(b"\xfd\x09garbage", dest)
             end = time.monotonic() + 5
             while prog.custom_mode is None and time.monotonic() < end:
                 prog.poll()
                 time.sleep(0.01)
-            assert prog.t_sim == pytest.approx(0.10, abs=1e-6) and prog.markers == 4   # the newest sample
+            assert prog.t_sim == pytest.approx(0.12, abs=1e-6) and prog.markers == 4   # the newest sample
             assert prog.offboard and prog.offboard_seen and prog.custom_mode == 6 << 16
+            assert prog.frame_stats.garbage_runs >= 1
             t_before = time.monotonic()
             assert not prog.failsafe_since(t_before)
             tx.sendto(_text_frame("mode OFFBOARD"), dest)
@@ -356,3 +410,16 @@ def test_progress_reads_time_markers_mode_and_failsafes_from_the_gcs_link():
     finally:
         prog.close()
     assert stream.getvalue().endswith("\n")
+
+
+@pytest.mark.parametrize("duration,outer_hz", [(14.0, 50), (12.34, 50), (80.0, 50), (5.0, 1000), (999.98, 50)])
+def test_the_flight_end_is_the_last_truth_sample_not_the_one_before(duration, outer_hz):
+    # run asks the companion to stop when the GCS link's truth time reaches the duration; one frame
+    # early would cut the last lockstep setpoint (and the determinism of the last frame).
+    import numpy as np
+
+    k_last = round(duration * outer_hz)
+    last, before = (float(np.float32(k / outer_hz)) for k in (k_last, k_last - 1))
+    tol = run.flight_end_tolerance_s(duration)
+    assert last >= duration - tol
+    assert before < duration - tol
