@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import html
+import io
 import json
 import math
 import os
@@ -44,10 +45,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from flightcore.config import Scenario
+from flightcore.errors import ConfigError
+from flightcore.run_folder import check_out_dir, write_atomic
 from skyservo.events import PLOTTED, Event, EventKind, flight_events, statustexts
 from skyservo.metrics import METRIC_KEYS, NESTED, Windows, compute_metrics, resolve_windows
 from skyservo.series import LogSeries, SeriesCollector, Table
-from skyservo.tlog import TlogReader, stderr_progress
+from skyservo.tlog import NOT_A_TLOG, TlogReader, is_tlog, stderr_progress
 
 MANIFEST = ".report-manifest.json"
 
@@ -670,15 +673,16 @@ def make_report(runs: Sequence[RunData], metrics: dict[str, dict], out_dir: Path
         skipped[stem] = skip
         if fig is not None:
             path = out_dir / f"{stem}.png"
-            fig.savefig(path, dpi=dpi)
+            png = io.BytesIO()
+            fig.savefig(png, dpi=dpi, format="png")
+            write_atomic(path, png.getvalue())
             figures[stem] = path
     labels = [r.label for r in runs]
     text = render_index(labels, metrics, figures, skipped, sources or {lb: lb for lb in labels},
                         {r.label: r.events for r in runs})
-    (out_dir / "index.html").write_text(text, encoding="utf-8")
+    write_atomic(out_dir / "index.html", text)
     written = sorted([p.name for p in figures.values()] + ["index.html"])
-    (out_dir / MANIFEST).write_text(json.dumps({"written_by": "skyservo report", "files": written}, indent=1) + "\n",
-                                    encoding="utf-8")
+    write_atomic(out_dir / MANIFEST, json.dumps({"written_by": "skyservo report", "files": written}, indent=1) + "\n")
     return ReportResult(out_dir, figures, skipped, metrics)
 
 
@@ -717,6 +721,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"skyservo report: no such file: {', '.join(missing)}", file=sys.stderr)
         return 2
     out_dir = args.out or args.logs[0].parent / "report"
+    try:
+        out_dir = check_out_dir(out_dir)
+    except ConfigError as exc:
+        print(f"skyservo report: {exc}", file=sys.stderr)
+        return 2
     labels = run_labels(args.logs)
     runs, metrics, sources = [], {}, {}
     for label, path in zip(labels, args.logs):
@@ -728,6 +737,9 @@ def main(args: argparse.Namespace) -> int:
             collector.add(rec)
             if rec.msg.get_type() == "STATUSTEXT":
                 texts.extend(statustexts([rec]))
+        if not is_tlog(reader.stats):
+            print(f"skyservo report: {path}: {NOT_A_TLOG}", file=sys.stderr)
+            return 2
         series = collector.result()
         windows = resolve_windows(series, scenario)
         runs.append(RunData(label, series, windows, tuple(flight_events(series, texts)), scenario))
@@ -738,7 +750,11 @@ def main(args: argparse.Namespace) -> int:
             first = reader.stats.damage[0]
             note += f"; {len(reader.stats.damage)} damaged region(s), first at byte {first.offset}"
         sources[label] = note + ")"
-    result = make_report(runs, metrics, out_dir, sources)
+    try:
+        result = make_report(runs, metrics, out_dir, sources)
+    except OSError as exc:   # a full disk or a folder that went away: one line, nothing half-written
+        print(f"skyservo report: {exc}", file=sys.stderr)
+        return 1
     print(f"report: {len(result.figures)} figures and index.html in {out_dir}")
     for stem, items in result.skipped.items():
         for item in items:

@@ -407,3 +407,28 @@ def test_foreign_log_events_sit_on_the_boot_time_axis(lb, tmp_path):
     fig, _ = report.fig_roll_pitch([run])
     assert _events(fig) == {"event:real:FAILSAFE:112.000"}
     assert [e.detail for e in run.events if e.kind.name == "FAILSAFE"] == ["EKF failsafe"]
+
+
+# ------------------------------------------------------------------------------------------
+# Bad input: one line, exit 2, nothing written
+
+
+def test_main_on_random_bytes_says_not_a_tlog_and_writes_nothing(tmp_path, capsys):
+    import random
+
+    junk = tmp_path / "junk.tlog"
+    junk.write_bytes(random.Random(7).randbytes(20000))
+    out = tmp_path / "rep"
+    assert _run_main([junk], out) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"skyservo report: {junk}: not a tlog (no valid MAVLink frame found)"
+    assert not out.exists()
+
+
+def test_main_with_out_an_existing_file_exits_2_before_reading(scripted_flight, tmp_path, capsys):
+    out = tmp_path / "a-file"
+    out.write_text("keep me")
+    assert _run_main([scripted_flight.path], out) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("skyservo report: ") and str(out) in err[0]
+    assert out.read_text() == "keep me"
