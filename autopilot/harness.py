@@ -2,7 +2,7 @@
 
 For integration tests and benchmarks: ``with PlantThread(scenario, ...) as h:`` gives
 ``h.companion`` and ``h.gcs`` (pymavlink connections listening on 127.0.0.1, the plant sends to
-them with ``udpout:``), ``h.loop`` (the running :class:`autopilot.app.PlantLoop`, for its
+them with ``udpout:``), ``h.loop`` (the running :class:`skyservo.plant.PlantLoop`, for its
 counters) and, after the block, ``h.result``. The plant stops at the scenario duration, when
 the block ends, or after ``max_wall_s`` — whichever comes first. pymavlink must already be
 configured for MAVLink 2 (flightcore.mavlink_env.configure()).
@@ -13,7 +13,7 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
-from autopilot.app import PlantLoop, PlantOptions, PlantResult, run_plant
+from skyservo.plant import PlantLoop, PlantOptions, PlantResult, run_plant
 from flightcore import wire
 from flightcore.config import Scenario
 
@@ -51,7 +51,7 @@ def recv(conn, mtype: str, cond=lambda m: True, n: int = 20000, timeout_s: float
 
 
 class PlantThread:
-    """The plant on a thread. Keyword arguments go to :class:`autopilot.app.PlantOptions`."""
+    """The plant on a thread. Keyword arguments go to :class:`skyservo.plant.PlantOptions`."""
 
     def __init__(self, scenario: Scenario, *, out: Path | None = None, gcs: bool = True,
                  max_wall_s: float = 120.0, renderer: str = "none", zenoh_listen: str | None = None,

@@ -17,7 +17,7 @@ from flightcore import mavlink_env
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("skyservo.run", "fly a scenario: plant and companion as two processes, metrics at the end"),
-    "plant": ("autopilot.app", "the plant process: PyBullet vehicle, emulated autopilot, camera over zenoh"),
+    "plant": ("skyservo.plant", "the plant process: PyBullet vehicle, emulated autopilot, camera over zenoh"),
     "companion": ("companion.app", "the companion process: camera, ArUco, IBVS-ANSFT, MAVLink offboard"),
     "camera": ("companion.camera_publisher", "publish a real camera onto the zenoh frame key"),
     "wind": ("sim.wind_cli", "export the wind disturbance for a vehicle holding still (CSV)"),

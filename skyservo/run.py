@@ -55,7 +55,7 @@ EXIT_CONFIG = 2            # raised as ConfigError, turned into 2 by skyservo.cl
 EXIT_CRASHED = 3
 EXIT_INTERRUPTED = 130     # 128 + SIGINT
 EXIT_TERMINATED = 143      # 128 + SIGTERM
-PLANT_EXIT_CRASH = 3       # autopilot.app.EXIT_CRASH
+PLANT_EXIT_CRASH = 3       # skyservo.plant.EXIT_CRASH
 CHILDREN = ("plant", "companion")
 # Files a run writes into its folder; a previous run's are removed first (appending logs and a
 # stale metrics.json would mix two runs). Nothing else in the folder is touched.

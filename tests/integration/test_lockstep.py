@@ -150,7 +150,7 @@ def test_offboard_loss_failsafe_on_sim_time(tmp_path, realtime):
 
 
 def test_lockstep_advances_at_wall_pace_once_the_companion_stops(tmp_path, caplog):
-    caplog.set_level("WARNING", logger="autopilot.app")
+    caplog.set_level("WARNING", logger="skyservo.plant")
     with PlantThread(_scenario("autopilot.lockstep_timeout=0.2")) as h:
         c = h.companion
         start = _recv(c, "ATTITUDE").time_boot_ms
