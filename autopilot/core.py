@@ -3,7 +3,7 @@
 Holds the mode state machine (:mod:`autopilot.modes`), the inner attitude loop
 (:mod:`autopilot.attitude_control`), the hold/land controllers (:mod:`autopilot.position_hold`),
 the thrust semantics (:mod:`autopilot.thrust`) and the parameter table
-(:mod:`autopilot.params`). It implements :class:`autopilot.mavlink_endpoint.VehicleHandler`.
+(:mod:`autopilot.params`). It implements :class:`autopilot.vehicle_interface.VehicleHandler`.
 Simulation time comes in explicitly (``self.t`` is set by the plant loop); wall time only
 appears as the reception stamp carried by a setpoint.
 
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from autopilot import modes
 from autopilot.attitude_control import AttitudeOutput, AttitudeTarget, attitude_control, initial_controller_state
-from autopilot.mavlink_endpoint import AttitudeSetpoint, VehicleSnapshot
+from autopilot.vehicle_interface import AttitudeSetpoint, VehicleSnapshot
 from autopilot.params import ParamTable
 from autopilot.position_hold import hold_integral_step, hold_position, land, level_hold_altitude
 from autopilot.thrust import ardupilot_thrust, climb_rate_thrust, px4_thrust_newton

@@ -32,7 +32,7 @@ Variants:
 * ``join``: a single-copy payload (``b"".join((header, image.data))``, today's pack_frame), default config;
 * ``shm``: an explicit ``zenoh.shm.ShmProvider`` buffer per frame, header and pixels written into it;
 * ``shm-suboff``: as ``shm`` with SHM disabled in the subscriber (zenoh falls back to the network);
-* ``plant`` / ``plant-noshm``: ``autopilot.zenoh_io.FramePublisher`` as the plant uses it
+* ``plant`` / ``plant-noshm``: ``flightcore.frame_bus.FramePublisher`` as the plant uses it
   (default / ``shm=False``).
 
 A script, not a test: the numbers depend on the machine and its load; compare them as ratios.
@@ -135,7 +135,7 @@ def _publisher(variant: str, listen: str, shm_frames: int):
     import zenoh
 
     if variant.startswith("plant"):
-        from autopilot.zenoh_io import FramePublisher
+        from flightcore.frame_bus import FramePublisher
 
         kwargs = {"shm": False} if variant == "plant-noshm" else {"shm_capacity_frames": shm_frames}
         fp = FramePublisher(listen, blocking=True, **kwargs)

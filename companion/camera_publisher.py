@@ -1,6 +1,7 @@
 """``skyservo camera``: publish a real camera onto the zenoh frame key, so a drone runs the SITL frame path.
 
-Frames go out as ``flightcore.wire.pack_frame`` payloads (the header the plant writes): stamp =
+Frames go out through the frame bus (:class:`flightcore.frame_bus.FramePublisher`, as the
+plant's do: ``flightcore.wire.pack_frame`` layout, shared memory when possible): stamp =
 CLOCK_MONOTONIC of this computer at capture [us] for a live camera (the companion maps autopilot
 time onto it with TIMESYNC), or file time for a recorded video; intrinsics from --calibration
 (zeros without one: the companion then needs its own --calibration or uses the scenario's
@@ -19,11 +20,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from flightcore import wire
-from flightcore.errors import CameraError
+from flightcore import frame_bus, wire
+from flightcore.errors import CameraError, ConfigError
 
 from companion.calibration import Calibration, load_calibration
-from companion.camera_sources import CameraSource, open_camera, open_zenoh
+from companion.camera_sources import CameraSource, open_camera
 
 log = logging.getLogger(__name__)
 
@@ -43,10 +44,11 @@ def to_encoding(image: np.ndarray, encoding: str) -> np.ndarray:
     return np.ascontiguousarray(np.clip(0.114 * b + 0.587 * g + 0.299 * r + 0.5, 0, 255).astype(np.uint8))
 
 
-def publish_frames(source: CameraSource, put: Callable[[bytes], None], calibration: Calibration | None,
+def publish_frames(source: CameraSource, publish: Callable[[wire.FrameHeader, np.ndarray], None],
+                   calibration: Calibration | None,
                    encoding: str = "mono8", duration_s: float | None = None,
                    stop: threading.Event | None = None, read_timeout_s: float = 5.0) -> int:
-    """Read frames from ``source`` and ``put`` them as wire frames; returns the number published.
+    """Read frames from ``source`` and ``publish(header, image)`` each; returns the number published.
 
     Ends at the end of a file, after duration_s of frame time, or when ``stop`` is set; a camera
     that stops delivering raises CameraError.
@@ -67,7 +69,7 @@ def publish_frames(source: CameraSource, put: Callable[[bytes], None], calibrati
         h, w = img.shape[:2]
         hdr = wire.FrameHeader(seq=frame.seq, stamp_us=int(frame.stamp_us), width=w, height=h, encoding=encoding,
                                fx=intr[0], fy=intr[1], cx=intr[2], cy=intr[3])
-        put(wire.pack_frame(hdr, img))
+        publish(hdr, img)
         n += 1
         if n == 1:
             log.info("publishing %dx%d %s frames", w, h, encoding)
@@ -87,12 +89,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import zenoh
-
-    cal = load_calibration(args.calibration) if args.calibration else None
     if args.device.startswith("zenoh:"):
-        log.error("--device %s: give a camera, not a zenoh key", args.device)
-        return 2
+        raise ConfigError(f"--device {args.device}: give a camera, not a zenoh key")
+    if args.zenoh_connect:
+        frame_bus.parse_zenoh_endpoint(args.zenoh_connect, "--zenoh-connect")
+    else:
+        frame_bus.parse_zenoh_endpoint(args.zenoh_listen, "--zenoh-listen")
+    cal = load_calibration(args.calibration) if args.calibration else None
     stop = threading.Event()
 
     def _stop(signum: int, _frame: Any) -> None:
@@ -100,17 +103,17 @@ def main(args: argparse.Namespace) -> int:
 
     previous = signal.signal(signal.SIGTERM, _stop)
     source = None
-    session = None
+    pub = None
     try:
         source = open_camera(args.device, pace=args.device.startswith("file:"), latest_only=True)
-        if args.zenoh_connect:
-            session = open_zenoh(connect=args.zenoh_connect)
-        else:
-            session = open_zenoh(listen=args.zenoh_listen)
-        pub = session.declare_publisher(args.key, congestion_control=zenoh.CongestionControl.DROP)
+        try:
+            pub = frame_bus.FramePublisher(None if args.zenoh_connect else args.zenoh_listen, blocking=False,
+                                           connect=args.zenoh_connect, key=args.key, target=False)
+        except OSError as exc:
+            raise CameraError(str(exc)) from None
         log.info("camera %s -> zenoh %s", source.name, args.key)
-        n = publish_frames(source, lambda b: pub.put(b), cal, args.encoding, args.duration, stop)
-        log.info("published %d frames", n)
+        n = publish_frames(source, pub.publish_frame, cal, args.encoding, args.duration, stop)
+        log.info("published %d frames (%d in shared memory)", n, pub.shm_frames)
         return 0
     except CameraError as exc:
         log.error("%s", exc)
@@ -121,5 +124,5 @@ def main(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
         if source is not None:
             source.close()
-        if session is not None:
-            session.close()
+        if pub is not None:
+            pub.close()

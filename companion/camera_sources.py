@@ -30,7 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from flightcore import wire
+from flightcore import frame_bus, wire
 from flightcore.errors import CameraError, ConfigError
 
 log = logging.getLogger(__name__)
@@ -129,27 +129,22 @@ def open_camera(spec: str | CameraSpec, *, zenoh_connect: str = DEFAULT_ZENOH_CO
 
 
 def zenoh_config(connect: str | None = None, listen: str | None = None) -> Any:
-    """zenoh peer-mode config with explicit endpoints and multicast scouting off (DESIGN §6)."""
+    """zenoh peer-mode config with explicit endpoints and multicast scouting off (docs/wire.md §10)."""
     return wire.zenoh_peer_config(listen=listen, connect=connect)
 
 
 def open_zenoh(connect: str | None = None, listen: str | None = None) -> Any:
-    """Open a zenoh session; CameraError naming the endpoint on failure."""
-    import zenoh
-
-    try:
-        return zenoh.open(zenoh_config(connect, listen))
-    except Exception as exc:  # zenoh raises its own ZError for bad endpoints
-        raise CameraError(f"zenoh session (connect {connect!r}, listen {listen!r}) could not open: {exc}") from None
+    """Open a zenoh session (:func:`flightcore.frame_bus.open_session`); CameraError naming the endpoint."""
+    return frame_bus.open_session(listen=listen, connect=connect, error=CameraError)
 
 
 class ZenohSource:
-    """Frames from a zenoh key (payload = wire.pack_frame). Malformed payloads are counted and logged.
+    """Frames from a zenoh key (payload = wire.pack_frame), through the frame bus
+    (:class:`flightcore.frame_bus.FrameSubscriber`). Malformed payloads are counted and logged.
 
     A payload in shared memory (the plant's FramePublisher on the same host) is copied out once
-    (``bytes(ZShm)``; eclipse-zenoh 1.10 has no buffer protocol, so no zero-copy view) inside the
-    sample callback, which releases the publisher's buffer when it returns; a network payload is
-    copied once by ``to_bytes()``. ``shm_frames`` counts the payloads that came in shared memory.
+    inside the sample callback, which releases the publisher's buffer when it returns; a network
+    payload is copied once too. ``shm_frames`` counts the payloads that came in shared memory.
     """
 
     clock = "auto"
@@ -165,16 +160,11 @@ class ZenohSource:
         self.rejected = 0
         self.dropped = 0
         self.shm_frames = 0
-        self._sub = self._session.declare_subscriber(key, self._on_sample)
+        self._sub = frame_bus.FrameSubscriber(self._session, key, self._on_payload)
 
-    def _on_sample(self, sample: Any) -> None:
-        payload = sample.payload
-        shm = payload.as_shm()
-        if shm is not None:
+    def _on_payload(self, data: bytes, in_shm: bool) -> None:
+        if in_shm:
             self.shm_frames += 1
-            data = bytes(shm)        # one copy (about half the time of ZBytes.to_bytes on SHM)
-        else:
-            data = payload.to_bytes()
         item = (data, time.monotonic())
         try:
             self._queue.put_nowait(item)
@@ -210,10 +200,7 @@ class ZenohSource:
             return Frame(hdr.seq, hdr.stamp_us, img, (hdr.fx, hdr.fy, hdr.cx, hdr.cy), received)
 
     def close(self) -> None:
-        try:
-            self._sub.undeclare()
-        except Exception:  # already closed with its session
-            pass
+        self._sub.close()
         if self._own_session:
             self._session.close()
 

@@ -29,12 +29,14 @@ from typing import Callable
 
 from autopilot import lockstep as ls
 from autopilot.core import AutopilotCore
-from autopilot.mavlink_endpoint import (TRUTH_STREAMS, VEHICLE_STREAMS, MavlinkEndpoint, UdpLink,
-                                        load_signing_key)
+from autopilot.mavlink_endpoint import MavlinkEndpoint
+from autopilot.telemetry import TRUTH_STREAMS, VEHICLE_STREAMS
 from flightcore.process import add_cv_threads_argument, set_cv_threads
 from flightcore.stage_timer import OFF, StageTimer
-from autopilot.tlog import TlogWriter
 from flightcore import wire
+from flightcore.mavlink.signing import load_signing_key
+from flightcore.mavlink.tlog import TlogWriter
+from flightcore.mavlink.transport import DEFAULT_PEER_TIMEOUT_S, FrameValidator, UdpTransport, parse_link_url
 from flightcore.config import Scenario, dump_scenario, load_scenario
 from flightcore.errors import ConfigError
 
@@ -53,6 +55,8 @@ class PlantOptions:
     duration : None = scenario.duration [s of sim time]. renderer : None = the scenario's
     camera.renderer, "none" = no camera (no frames published).
     max_wall_s : stop after this much wall time (tests), None = never.
+    peer_timeout_s : a link's bound peer is replaced by another valid sender only after this
+    much wall-time silence (docs/wire.md §1.1).
     stage_stats : write per-stage wall-time sums (JSON) here at the end (benchmarks/bench_e2e.py).
     """
 
@@ -68,6 +72,7 @@ class PlantOptions:
     renderer: str | None = None
     max_wall_s: float | None = None
     stage_stats: Path | None = None
+    peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S
 
 
 @dataclass
@@ -396,16 +401,18 @@ def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event |
         tlog = TlogWriter(out / "flight.tlog")
     renderer = opts.renderer
     plant = plant_factory(scenario, renderer)
-    links: list[UdpLink] = []
+    links: list[UdpTransport] = []
     publisher = None
     endpoint = None
     try:
-        links.append(UdpLink(opts.mavlink, "mavlink"))
-        if opts.gcs:
-            links.append(UdpLink(opts.gcs, "gcs"))
+        # Only a valid (with a key: correctly signed) frame may bind a link's reply address.
+        for url, name in ((opts.mavlink, "mavlink"), (opts.gcs, "gcs")):
+            if url:
+                links.append(UdpTransport(url, name, validator=FrameValidator(opts.signing_key),
+                                          peer_timeout_s=opts.peer_timeout_s))
         core = AutopilotCore(scenario, personality, plant.state())
         if opts.zenoh_listen and renderer != "none":
-            from autopilot.zenoh_io import FramePublisher
+            from flightcore.frame_bus import FramePublisher
 
             publisher = FramePublisher(opts.zenoh_listen, blocking=not opts.realtime)
 
@@ -424,6 +431,8 @@ def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event |
     finally:
         if publisher is not None:
             publisher.close()
+        if endpoint is not None:
+            endpoint.close()   # logs what the flood limits held back, closes the links
         for link in links:
             link.close()
         if tlog is not None:
@@ -461,7 +470,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_cv_threads_argument(p)
 
 
+def validate_endpoints(args: argparse.Namespace) -> tuple[str, str | None, str | None]:
+    """--mavlink / --gcs / --zenoh-listen checked before anything is opened: (mavlink, gcs or
+    None, zenoh endpoint or None). ConfigError (one line, naming the value) otherwise."""
+    from flightcore.frame_bus import parse_zenoh_endpoint
+
+    mavlink = parse_link_url(args.mavlink, "--mavlink").text
+    gcs = None if args.gcs in (None, "", "none") else parse_link_url(args.gcs, "--gcs").text
+    zl = None if args.zenoh_listen in (None, "", "none") else parse_zenoh_endpoint(args.zenoh_listen,
+                                                                                     "--zenoh-listen")
+    return mavlink, gcs, zl
+
+
 def main(args: argparse.Namespace) -> int:
+    mavlink, gcs, zenoh_listen = validate_endpoints(args)   # before any file or socket is opened
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(out / "plant.log")
@@ -473,17 +495,11 @@ def main(args: argparse.Namespace) -> int:
     try:
         set_cv_threads(getattr(args, "cv_threads", 1))
         scenario = load_scenario(args.scenario, args.set)
-        key = None
-        if args.signing_key:
-            try:
-                key = load_signing_key(args.signing_key)
-            except (OSError, ValueError) as exc:
-                raise ConfigError(f"--signing-key: {exc}") from None
+        key = load_signing_key(args.signing_key) if args.signing_key else None
         if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
             raise ConfigError(f"--duration {args.duration!r} must be a positive number of seconds")
         opts = PlantOptions(
-            mavlink=args.mavlink, gcs=None if args.gcs in (None, "", "none") else args.gcs,
-            zenoh_listen=None if args.zenoh_listen in (None, "", "none") else args.zenoh_listen,
+            mavlink=mavlink, gcs=gcs, zenoh_listen=zenoh_listen,
             realtime=args.realtime, wait_for_companion=args.wait_for_companion,
             personality=args.personality, signing_key=key, out=out, duration=args.duration,
             renderer=args.renderer, stage_stats=args.stage_stats)

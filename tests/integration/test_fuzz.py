@@ -108,7 +108,7 @@ def _drain(conn, limit: int = 1_000_000) -> None:
 
 
 def _wait_consumed(h, total: int) -> None:
-    mav = h.loop.endpoint.codecs[0].mav
+    mav = h.loop.endpoint.links[0].parser
     for _ in range(3000):
         if mav.total_bytes_received >= total:
             return

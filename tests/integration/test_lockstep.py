@@ -238,7 +238,7 @@ def test_frames_and_target_truth_on_zenoh_drive_the_lockstep():
 
     import zenoh
 
-    from autopilot.zenoh_io import peer_config
+    from flightcore.wire import zenoh_peer_config as peer_config
     from flightcore import wire
 
     endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"

@@ -8,7 +8,7 @@ from pymavlink import mavutil
 
 from autopilot.harness import recv as harness_recv
 from autopilot.harness import PlantThread, send_setpoint
-from autopilot.mavlink_endpoint import load_signing_key
+from flightcore.mavlink.signing import load_signing_key
 from flightcore.config import load_scenario
 from flightcore.frames import quat_from_euler
 

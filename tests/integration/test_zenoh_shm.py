@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from autopilot.zenoh_io import FramePublisher
+from flightcore.frame_bus import FramePublisher
 from companion.camera_sources import ZenohSource
 from flightcore import wire
 
@@ -115,7 +115,7 @@ def test_bytes_path_when_shm_is_off_or_no_buffer_is_free(rng, caplog):
         sub = session.declare_subscriber(wire.camera_key(), lambda s: held.append(s.payload))
         try:
             wait_matching(pub)
-            caplog.set_level(logging.WARNING, logger="autopilot.zenoh_io")
+            caplog.set_level(logging.WARNING, logger="flightcore.frame_bus")
             for k, (hdr, img) in enumerate(sent[:4]):
                 pub.publish_frame(hdr, img)
                 deadline = time.monotonic() + 5.0
@@ -157,7 +157,7 @@ def test_no_shm_provider_means_bytes_for_every_frame(rng, caplog, monkeypatch):
     monkeypatch.setattr(shm, "ShmProvider", NoProvider)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     sent = frames(rng, [(64, 48, "mono8"), (64, 48, "bgr8"), (64, 48, "mono8")])
-    caplog.set_level(logging.WARNING, logger="autopilot.zenoh_io")
+    caplog.set_level(logging.WARNING, logger="flightcore.frame_bus")
     with FramePublisher(endpoint) as pub:
         src = ZenohSource(wire.camera_key(), connect=endpoint)
         try:

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from autopilot.core import AutopilotCore
-from autopilot.mavlink_endpoint import AttitudeSetpoint
+from autopilot.vehicle_interface import AttitudeSetpoint
 from flightcore.config import load_scenario
 from flightcore.frames import quat_from_euler
 from flightcore.state import VehicleState

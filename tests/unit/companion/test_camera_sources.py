@@ -87,7 +87,7 @@ def test_publisher_writes_wire_frames_with_calibration_intrinsics(tmp_path):
     cal = Calibration(np.array([[500.0, 0, 80.0], [0, 501.0, 60.0], [0, 0, 1]]), np.zeros(5), (160, 120), None)
     out = []
     src = FileSource(str(path))
-    n = publish_frames(src, out.append, cal, "mono8", duration_s=0.06)
+    n = publish_frames(src, lambda hdr, img: out.append(wire.pack_frame(hdr, img)), cal, "mono8", duration_s=0.06)
     src.close()
     assert n == 3 == len(out)  # 0, 20, 40 ms < 60 ms
     for k, payload in enumerate(out):

@@ -1,0 +1,95 @@
+"""What the MAVLink endpoint and the autopilot core exchange (pure; no I/O, no pymavlink).
+
+The value types (:class:`AttitudeSetpoint` in, :class:`VehicleSnapshot` out), the
+:class:`VehicleHandler` protocol the core implements, and the endpoint's receive
+:class:`Counters` (reported in SYS_STATUS, docs/wire.md §8). autopilot/core.py imports this
+module and nothing that touches sockets, select, pymavlink or zenoh
+(tests/unit/autopilot/test_core_purity.py checks that).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from autopilot.params import ParamTable
+from flightcore.state import VehicleState
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """A validated SET_ATTITUDE_TARGET.
+
+    stamp_ms : time_boot_ms of the message (the companion's frame stamp, sim ms).
+    q : desired attitude NED->FRD (w, x, y, z), unit. thrust_norm : raw thrust field (0..1 PX4;
+    ArduPilot: climb-rate command unless GUID_OPTIONS bit 3). yaw_rate_ff : body yaw rate feed
+    forward [rad/s] or None. link : index of the link it came on. wall_time : reception [s].
+    """
+
+    stamp_ms: int
+    q: tuple[float, float, float, float]
+    thrust_norm: float
+    yaw_rate_ff: float | None
+    type_mask: int
+    src_system: int
+    src_component: int
+    link: int
+    wall_time: float
+
+
+@dataclass(frozen=True)
+class VehicleSnapshot:
+    """What the telemetry streams report, at simulation time ``state.t``.
+
+    base_mode/custom_mode/autopilot/system_status : HEARTBEAT fields.
+    landed_state : MAV_LANDED_STATE. target_q / target_rates / target_thrust_norm : the
+    attitude target the inner loop is following (ATTITUDE_TARGET). home : NED [m].
+    """
+
+    state: VehicleState
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    landed_state: int
+    target_q: tuple[float, float, float, float]
+    target_rates: tuple[float, float, float]
+    target_thrust_norm: float
+    home: tuple[float, float, float]
+
+
+class VehicleHandler(Protocol):
+    """The vehicle side of the endpoint (autopilot core). Results are MAV_RESULT values."""
+
+    def snapshot(self) -> VehicleSnapshot: ...
+    def command_arm(self, arm: bool, force: bool) -> tuple[int, str]: ...
+    def command_mode(self, base_mode: int, custom_mode: int) -> tuple[int, str]: ...
+    def command_land(self) -> tuple[int, str]: ...
+    def setpoint(self, sp: AttitudeSetpoint) -> bool: ...
+    def set_params(self, table: ParamTable) -> None: ...
+    @property
+    def params(self) -> ParamTable: ...
+
+
+@dataclass
+class Counters:
+    """Receive-side counters (cumulative). Reported in SYS_STATUS, see docs/wire.md §8."""
+
+    rx_messages: int = 0          # whole, valid messages handled
+    rx_bad: int = 0               # bad prefix/CRC/length/truncated frames in a datagram that held a valid one
+    rx_junk: int = 0              # datagrams without a single valid frame (one count per datagram)
+    rx_unknown: int = 0           # valid frame, unknown message id
+    rx_nonfinite: int = 0         # NaN/inf in a field we use
+    rx_signing: int = 0           # unsigned or wrongly signed while signing is on
+    rx_handler_errors: int = 0    # a handler raised (logged; never propagated)
+    setpoints_accepted: int = 0
+    setpoints_rejected: int = 0   # bad quaternion / thrust / unsupported type_mask
+    setpoints_ignored: int = 0    # addressed to another system/component
+    commands: int = 0
+    statustext_suppressed: int = 0  # STATUSTEXTs (and their log lines) held back by the flood limit
+    log_suppressed: int = 0       # other rate-limited log lines held back
+
+    @property
+    def dropped(self) -> int:
+        return (self.rx_bad + self.rx_junk + self.rx_unknown + self.rx_nonfinite + self.rx_signing
+                + self.rx_handler_errors)
