@@ -129,18 +129,6 @@ class Personality:
                 return m.name
         return None
 
-    def decode_do_set_mode(self, param1: float, param2: float, param3: float) -> str | None:
-        """Mode name of MAV_CMD_DO_SET_MODE params (p1 base_mode, p2 main/mode number, p3 sub)."""
-        vals = (param1, param2, param3)
-        if not all(math.isfinite(v) and v >= 0 for v in vals):
-            return None
-        base, main, sub = (int(round(v)) for v in vals)
-        if self.autopilot_type == AUTOPILOT_PX4:
-            if main > 255 or sub > 255:
-                return None
-            return self.decode_mode(base, px4_custom_mode(main, sub))
-        return self.decode_mode(base, main)
-
 
 _PX4_BASE = CUSTOM_MODE_ENABLED | AUTO_ENABLED | GUIDED_ENABLED | STABILIZE_ENABLED  # 29
 _AP_BASE = CUSTOM_MODE_ENABLED | STABILIZE_ENABLED | MANUAL_INPUT_ENABLED  # 81

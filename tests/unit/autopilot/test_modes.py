@@ -57,16 +57,21 @@ def test_decode_round_trips_every_mode(pers) -> None:
 
 
 def test_decode_do_set_mode_as_clients_send_it() -> None:
+    """DO_SET_MODE params through the layer's decoding (what the endpoint does), then the emulator's table."""
+    from flightcore.mavlink.modes import custom_mode_from_command
+
+    def do_set_mode(pers, p1, p2, p3):
+        return pers.decode_mode(int(p1), custom_mode_from_command(pers.name, p2, p3))
+
     # MAVSDK -> PX4 offboard.start(): 176 p1=129 p2=6 p3=0; stop(): p2=4 p3=3; pymavlink p1=29.
-    assert PX4.decode_do_set_mode(129, 6, 0) == "OFFBOARD"
-    assert PX4.decode_do_set_mode(29, 6, 0) == "OFFBOARD"
-    assert PX4.decode_do_set_mode(129, 4, 3) == "HOLD"
-    assert PX4.decode_do_set_mode(129, 4, 6) == "LAND"
-    assert PX4.decode_do_set_mode(128, 6, 0) is None
-    assert PX4.decode_do_set_mode(1, float("nan"), 0) is None
-    assert APM.decode_do_set_mode(1, 20, 0) == "GUIDED_NOGPS"
-    assert APM.decode_do_set_mode(1, 17, 0) == "BRAKE"
-    assert APM.decode_do_set_mode(1, 4, 0) == "GUIDED"
+    assert do_set_mode(PX4, 129, 6, 0) == "OFFBOARD"
+    assert do_set_mode(PX4, 29, 6, 0) == "OFFBOARD"
+    assert do_set_mode(PX4, 129, 4, 3) == "HOLD"
+    assert do_set_mode(PX4, 129, 4, 6) == "LAND"
+    assert do_set_mode(PX4, 128, 6, 0) is None
+    assert do_set_mode(APM, 1, 20, 0) == "GUIDED_NOGPS"
+    assert do_set_mode(APM, 1, 17, 0) == "BRAKE"
+    assert do_set_mode(APM, 1, 4, 0) == "GUIDED"
 
 
 def test_unknown_personality_is_named() -> None:

@@ -1,0 +1,34 @@
+"""`skyservo plant` checks its endpoints before anything is opened: a one-line error, exit 2,
+no output folder, no socket."""
+
+from __future__ import annotations
+
+import pytest
+
+from skyservo import cli
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--mavlink", "udpin:8.8.8.8:14540"], "--mavlink 'udpin:8.8.8.8:14540': 8.8.8.8 is not an address of this machine"),
+    (["--mavlink", "udpin:127.0.0.1:99999"], "--mavlink 'udpin:127.0.0.1:99999': port 99999 outside 1..65535"),
+    (["--gcs", "udpout:127.0.0.1"], "--gcs 'udpout:127.0.0.1': expected udpout:HOST:PORT"),
+    (["--zenoh-listen", "garbage"], "--zenoh-listen 'garbage': expected a zenoh endpoint PROTOCOL/ADDRESS"),
+    (["--zenoh-listen", "tcp/127.0.0.1:70000"], "--zenoh-listen 'tcp/127.0.0.1:70000': port 70000 outside 1..65535"),
+    (["--zenoh-listen", "foo/1.2.3.4:5"], "unknown zenoh protocol 'foo'"),
+])
+def test_bad_endpoints_are_one_line_errors_before_anything_opens(tmp_path, capsys, args, msg):
+    out = tmp_path / "run"
+    code = cli.main(["plant", "--out", str(out), "--renderer", "none", *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("skyservo plant: --") and msg in err[0]
+    assert "Traceback" not in "\n".join(err)
+    assert not out.exists()
+
+
+def test_zenoh_endpoints_zenoh_accepts_pass():
+    from flightcore.frame_bus import parse_zenoh_endpoint
+
+    for ep in ("tcp/127.0.0.1:7447", "tcp/localhost:7447", "udp/127.0.0.1:7448", "tcp/[::1]:7449",
+               "unixsock-stream//tmp/x.sock", "tcp/0.0.0.0:7447#iface=lo"):
+        assert parse_zenoh_endpoint(ep) == ep
