@@ -1,6 +1,6 @@
 """Lockstep and pacing decisions of the plant loop (pure functions of explicit inputs).
 
-DESIGN §4: one frame of actuation delay. The setpoint computed from frame k (stamped t_k, in
+docs/wire.md §11: one frame of actuation delay. The setpoint computed from frame k (stamped t_k, in
 whole milliseconds) is applied from t_{k+1}; the plant renders and publishes frame k+1 while the
 companion works on frame k. Before stepping past t_{k+1} the plant waits — at most
 ``timeout_s`` of wall time — for the setpoint stamped round(t_k ms), but only while a companion

@@ -5,7 +5,7 @@ plant loop) feeds setpoint arrivals (:func:`on_setpoint`), commands (:func:`requ
 :func:`request_arm`) and calls :func:`tick` every inner period; it turns the returned
 :class:`Event` s into STATUSTEXT and flies whatever :func:`control_source` says.
 
-Encodings (reference mavlink-and-peers.md §2.1):
+Encodings (docs/wire.md §5.1; the client tables in flightcore/mavlink/modes.py agree):
 
 * PX4: HEARTBEAT.autopilot = 12; custom_mode = main << 16 | sub << 24 (OFFBOARD = main 6 =
   393216; HOLD = AUTO(4)/LOITER(3) = 50593792; LAND = AUTO(4)/LAND(6) = 100925440);
@@ -17,7 +17,7 @@ Encodings (reference mavlink-and-peers.md §2.1):
   LOITER armed = 217. GUIDED (4) is known but refused: it needs a position estimate and does not
   take attitude setpoints; GUIDED_NOGPS is the attitude mode.
 
-Offboard entry (both personalities, DESIGN §4): the offboard mode (OFFBOARD / GUIDED_NOGPS) is
+Offboard entry (both personalities, docs/wire.md §5.1): the offboard mode (OFFBOARD / GUIDED_NOGPS) is
 accepted only while the setpoint stream is live, i.e. consecutive setpoints (and the time since
 the last one) closer than 1 / ap.offboard_min_rate_hz, and the stream has lasted at least
 1 s (PX4: "only after receiving the signal for more than a second"). Otherwise

@@ -2,7 +2,7 @@
 
 * PX4 (and ArduPilot with GUID_OPTIONS bit 3 "SetAttitudeTarget_ThrustAsThrust" = 8 set):
   thrust_norm in 0..1 is a fraction of the vehicle's maximum collective thrust, linear:
-  T = thrust_norm * vehicle.thrust_max [N] (DESIGN §4; the companion's "linear" mapping).
+  T = thrust_norm * vehicle.thrust_max [N] (docs/wire.md §5.2; the companion's "linear" mapping).
 * ArduPilot with bit 3 clear: thrust_norm is a climb-rate command, as ArduCopter's
   ``ModeGuided::set_angle`` does: 0.5 = hold (0 m/s), 0.5..1 climbs linearly up to
   ``ap.climb_rate_max`` (WPNAV_SPEED_UP), 0..0.5 descends linearly down to ``ap.climb_rate_max``

@@ -1,8 +1,10 @@
 """`skyservo plant`: PyBullet vehicle, emulated autopilot, camera frames over zenoh.
 
-The plant process runs sim/ (physics, wind, target, camera) and autopilot/ (MAVLink endpoint,
-modes, inner loop) in one loop on simulation time, and records every MAVLink message of both
-links in ``<out>/flight.tlog``. Per camera tick t_k (rates.outer_hz) it sends the vehicle
+The plant process composes sim/ (physics, wind, target, camera), autopilot/ (the emulated
+flight controller: MAVLink endpoint, modes, inner loop — it publishes no camera frames) and the
+camera-frame bus (:mod:`flightcore.frame_bus`) in one loop on simulation time; the links are the
+MAVLink layer's UDP transports (:mod:`flightcore.mavlink.transport`) and every MAVLink message of
+both links goes to ``<out>/flight.tlog`` (:mod:`flightcore.mavlink.tlog`). Per camera tick t_k (rates.outer_hz) it sends the vehicle
 telemetry due at t_k (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ...), publishes frame k
 and then the target truth on zenoh, sends the simulation truth of t_k, waits in lockstep for the
 setpoint of frame k-1
@@ -10,7 +12,8 @@ setpoint of frame k-1
 rates.inner_hz, physics substeps at rates.physics_hz with thrust and torques held.
 
 Exit codes: 0 at the scenario duration or on SIGTERM, 130 on Ctrl-C, 3 on a vehicle crash,
-2 on a configuration error (bad scenario key, bad URL, unreadable signing key).
+2 on a configuration error (bad scenario key, bad --mavlink/--gcs URL or --zenoh-listen
+endpoint — checked before anything is opened —, unreadable signing key).
 """
 
 from __future__ import annotations
@@ -303,7 +306,7 @@ class PlantLoop:
         return True
 
     def _wait_for_setpoint(self, t: float, k: int, awaited: int | None, stop: threading.Event) -> bool:
-        """Lockstep wait before stepping past t (DESIGN §4); False if stopped meanwhile."""
+        """Lockstep wait before stepping past t (docs/wire.md §11); False if stopped meanwhile."""
         wait_start = None
         last_republish = self.clock()
         matched: bool | None = None   # the publisher's matching status, read only while holding
