@@ -150,9 +150,28 @@ class MavlinkEndpoint:
         pk = self._packers.get(msg_class)
         if pk is None:
             pk = self._packers[msg_class] = MessagePacker(msg_class)
-        out = Outgoing(pk, fields)
-        src = _TRUTH if truth else _VEHICLE
-        self._emit_bufs(link, lambda lk: lk.sender.encode(out, *src))
+        if self.signing:   # pymavlink's signer, per link (Sender.encode)
+            out = Outgoing(pk, fields)
+            src = _TRUTH if truth else _VEHICLE
+            self._emit_bufs(link, lambda lk: lk.sender.encode(out, *src))
+            return
+        payload = pk.payload(*fields)
+        sysid, compid = _TRUTH if truth else _VEHICLE
+        batch = self._batch
+        first = None
+        for lk in (self.links if link is None else (link,)):   # the per-tick hot path: no closures
+            buf = lk.sender.encode_unsigned(pk, payload, sysid, compid)
+            if batch is None:
+                lk.transport.send(buf)
+            else:
+                batch[lk.index].append(buf)
+            if first is None:
+                first = buf
+        if first is not None and self.tlog is not None:
+            if batch is None:
+                self.tlog.write(first, self.clock())
+            else:
+                self._batch_log.append(first)
 
     def _emit_bufs(self, link: Link | None, pack: Callable[[Link], bytes]) -> None:
         targets = [link] if link is not None else self.links

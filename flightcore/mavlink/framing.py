@@ -34,7 +34,7 @@ INCOMPAT_SIGNED = 0x01
 def x25_crc(data: bytes) -> int:
     """CRC-16/MCRF4XX (MAVLink's X.25 checksum) of ``data``, initial value 0xFFFF."""
     if _mcrf4xx is not None:
-        return _mcrf4xx(bytes(data), 0xFFFF)
+        return _mcrf4xx(data if type(data) is bytes else bytes(data), 0xFFFF)
     crc = 0xFFFF  # pragma: no cover - pure-Python fallback, same polynomial as pymavlink's x25crc
     for b in data:
         tmp = b ^ (crc & 0xFF)

@@ -27,10 +27,10 @@ class Outgoing:
 
     __slots__ = ("packer", "fields", "_payload")
 
-    def __init__(self, packer: MessagePacker, fields: tuple) -> None:
+    def __init__(self, packer: MessagePacker, fields: tuple, payload: bytes | None = None) -> None:
         self.packer = packer
         self.fields = fields
-        self._payload: bytes | None = None
+        self._payload = payload
 
     @property
     def payload(self) -> bytes:
@@ -104,8 +104,28 @@ class Sender:
         if self.key is not None:
             return self.encode_message(out.message(), sysid, compid)
         src = (sysid, compid)
-        seq = self._seq.get(src, 0)
-        return self._count(src, seq, out.packer.frame(out.payload, seq, sysid, compid))
+        seqs = self._seq
+        seq = seqs.get(src, 0)
+        payload = out._payload
+        if payload is None:
+            payload = out.payload
+        buf = out.packer.frame(payload, seq, sysid, compid)
+        seqs[src] = (seq + 1) & 0xFF
+        self.frames += 1
+        self.bytes += len(buf)
+        return buf
+
+    def encode_unsigned(self, packer: MessagePacker, payload: bytes, sysid: int, compid: int) -> bytes:
+        """The unsigned frame of a packed payload from (sysid, compid): the per-tick hot path of
+        a caller that already knows the link is unsigned (:attr:`signed` False)."""
+        src = (sysid, compid)
+        seqs = self._seq
+        seq = seqs.get(src, 0)
+        buf = packer.frame(payload, seq, sysid, compid)
+        seqs[src] = (seq + 1) & 0xFF
+        self.frames += 1
+        self.bytes += len(buf)
+        return buf
 
     def encode_message(self, msg, sysid: int, compid: int) -> bytes:
         """The frame of a pymavlink message object from source (sysid, compid) (pymavlink's encoder,
