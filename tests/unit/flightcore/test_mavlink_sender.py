@@ -90,3 +90,14 @@ def test_unsigned_hot_path_builds_no_pymavlink_message(monkeypatch):
     out = Outgoing(pk, (1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
     s.encode(out, 1, 1)
     assert s.next_seq(1, 1) == 1 and s.next_seq(1, 25) == 0 and s.frames == 1
+
+
+def test_encode_unsigned_is_the_same_frames_as_encode():
+    script = _script(random.Random(6))
+    a, b = Sender(), Sender()
+    for src, pk, f in script:
+        if pk is None:
+            assert a.encode_message(f, *src) == b.encode_message(f, *src)
+        else:
+            assert a.encode(Outgoing(pk, f), *src) == b.encode_unsigned(pk, pk.payload(*f), *src)
+    assert _ours(script, Sender()) == _reference(script)
