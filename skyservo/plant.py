@@ -286,7 +286,7 @@ class PlantLoop:
                 core.t, core.state = plant.t, plant.state()
                 msg = f"vehicle crashed at t = {plant.t:.2f} s: {plant.crash_reason}"
                 log.error(msg)
-                ep.statustext(MAV_SEVERITY_EMERGENCY, f"CRASH: {plant.crash_reason}"[:50])
+                ep.statustext(MAV_SEVERITY_EMERGENCY, f"CRASH: {plant.crash_reason}"[:50], "crash")
                 ep.send_truth_now(core.snapshot())
                 return self._result(EXIT_CRASH, msg, plant.t)
 

@@ -229,6 +229,7 @@ def test_services_mission_ftp_timesync_ping():
         ftp = _recv(g, "FILE_TRANSFER_PROTOCOL")
         p = bytes(ftp.payload)
         assert struct.unpack_from("<H", p)[0] == 42 and p[3] == 129 and p[5] == 4  # NAK of OpenFileRO
+        assert (p[4], p[12]) == (1, M.MAV_FTP_ERR_UNKNOWNCOMMAND)   # one data byte: the error (7)
         g.mav.timesync_send(0, 123456789)
         ts = _recv(g, "TIMESYNC", lambda m: m.ts1 == 123456789)
         assert ts.tc1 > 0
