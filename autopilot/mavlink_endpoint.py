@@ -28,10 +28,9 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.ratelimit import KindLimiter
 from autopilot.services import Services
-from autopilot.telemetry import (KEEPALIVE_STREAMS, STREAM_ORDER, TRUTH_STREAMS, VEHICLE_STREAMS,  # noqa: F401
-                                 WALL_KEEPALIVE_S, StreamSchedule, truth_message, vehicle_message)
-from autopilot.vehicle_interface import (AttitudeSetpoint, Counters, VehicleHandler,  # noqa: F401
-                                         VehicleSnapshot)
+from autopilot.telemetry import (KEEPALIVE_STREAMS, STREAM_ORDER, TRUTH_STREAMS, WALL_KEEPALIVE_S,
+                                 StreamSchedule, truth_message, vehicle_message)
+from autopilot.vehicle_interface import Counters, VehicleHandler, VehicleSnapshot
 from flightcore import wire
 from flightcore.mavlink.packing import MessagePacker
 from flightcore.mavlink.sender import Outgoing, Sender
