@@ -417,7 +417,10 @@ def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event |
         if opts.zenoh_listen and renderer != "none":
             from flightcore.frame_bus import FramePublisher
 
-            publisher = FramePublisher(opts.zenoh_listen, blocking=not opts.realtime)
+            try:
+                publisher = FramePublisher(opts.zenoh_listen, blocking=not opts.realtime)
+            except OSError as exc:   # endpoint in use or refused by zenoh: a configuration error
+                raise ConfigError(f"--zenoh-listen {opts.zenoh_listen!r}: {exc}") from None
 
         def make_endpoint(loop: PlantLoop) -> MavlinkEndpoint:
             return MavlinkEndpoint(links, core, tlog, rates=lambda: core.scenario.autopilot,

@@ -32,3 +32,21 @@ def test_zenoh_endpoints_zenoh_accepts_pass():
     for ep in ("tcp/127.0.0.1:7447", "tcp/localhost:7447", "udp/127.0.0.1:7448", "tcp/[::1]:7449",
                "unixsock-stream//tmp/x.sock", "tcp/0.0.0.0:7447#iface=lo"):
         assert parse_zenoh_endpoint(ep) == ep
+
+
+def test_a_zenoh_endpoint_in_use_is_a_one_line_error(tmp_path, capsys):
+    import socket
+
+    taken = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    taken.bind(("127.0.0.1", 0))
+    taken.listen(1)
+    port = taken.getsockname()[1]
+    try:
+        code = cli.main(["plant", "--out", str(tmp_path / "run"), "--renderer", "fast", "--duration", "0.1",
+                         "--mavlink", "udpout:127.0.0.1:9", "--gcs", "none",
+                         "--zenoh-listen", f"tcp/127.0.0.1:{port}"])
+    finally:
+        taken.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err[-1].startswith(f"skyservo plant: --zenoh-listen 'tcp/127.0.0.1:{port}': zenoh: cannot listen on")
