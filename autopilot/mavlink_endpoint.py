@@ -32,9 +32,10 @@ from autopilot.telemetry import (KEEPALIVE_STREAMS, STREAM_ORDER, TRUTH_STREAMS,
                                  StreamSchedule, truth_message, vehicle_message)
 from autopilot.vehicle_interface import Counters, VehicleHandler, VehicleSnapshot
 from flightcore import wire
+from flightcore.mavlink.framing import FrameStats, iter_frames
 from flightcore.mavlink.packing import MessagePacker
 from flightcore.mavlink.sender import Outgoing, Sender
-from flightcore.mavlink.signing import signing_timestamp
+from flightcore.mavlink.signing import signature_ok, signing_timestamp
 from flightcore.mavlink.statustext import next_chunk_id, statustext_chunks
 from flightcore.mavlink.tlog import TlogWriter
 
@@ -104,6 +105,7 @@ class MavlinkEndpoint:
         self.clock = clock
         self.links = [Link(t, i, signing_key, clock) for i, t in enumerate(links)]
         self.signing = signing_key is not None
+        self._key = signing_key
         self.counters = Counters()
         self.streams = StreamSchedule()
         self.sim_time = 0.0
@@ -319,6 +321,18 @@ class MavlinkEndpoint:
         """The messages of one datagram worth handling; drops counted (docs/wire.md §8). A
         datagram that yields nothing valid counts once as junk; the parser is reset after each
         datagram, so a partial frame cannot swallow the start of the next one."""
+        c = self.counters
+        signing = 0
+        if self._key is not None:
+            data, signing, garbage = self._signed_frames_only(data)
+            if not data:
+                if signing:
+                    c.rx_signing += signing
+                    self._said_signing()
+                else:
+                    c.rx_junk += 1
+                return []
+            c.rx_bad += garbage
         p = link.parser
         try:
             msgs = p.parse_buffer(data) or []
@@ -330,8 +344,7 @@ class MavlinkEndpoint:
             p.buf = bytearray()
             p.buf_index = 0
             p.expected_length = M.HEADER_LEN_V1 + 2
-        c = self.counters
-        good, bad, signing = [], 0, 0
+        good, bad = [], 0
         for m in msgs:
             if m is None:
                 bad += 1
@@ -347,8 +360,7 @@ class MavlinkEndpoint:
         bad += int(partial)
         if signing:
             c.rx_signing += signing
-            self.statustext_once("signing", M.MAV_SEVERITY_WARNING, "signing: dropped unsigned/badly signed msgs",
-                                 "signing")
+            self._said_signing()
         if not good and not signing:
             c.rx_junk += 1
             self.log_limited("junk", logging.WARNING, "link %d: junk datagram of %d bytes dropped (%d so far)",
@@ -356,6 +368,27 @@ class MavlinkEndpoint:
         else:
             c.rx_bad += bad
         return good
+
+    def _signed_frames_only(self, data: bytes) -> tuple[bytes, int, int]:
+        """With a key: (the frames correctly signed with it, frames dropped as unsigned or badly
+        signed, garbage runs and partial frames). pymavlink's parser records a stream's signing
+        timestamp before it checks the signature, so one forged frame with a far-future
+        timestamp would make every genuine frame after it look replayed; only frames with a
+        valid signature reach it. A datagram without any frame goes to the parser as it is (it
+        counts the junk)."""
+        st = FrameStats()
+        kept, rejected = [], 0
+        for fr in iter_frames(data, st):
+            if fr.signed and signature_ok(fr, self._key):
+                kept.append(fr.data)
+            else:
+                rejected += 1
+        if not st.frames:
+            return data, 0, 0
+        return b"".join(kept), rejected, st.rejected
+
+    def _said_signing(self) -> None:
+        self.statustext_once("signing", M.MAV_SEVERITY_WARNING, "signing: dropped unsigned/badly signed msgs", "signing")
 
     def feed(self, link: Link, data: bytes) -> int:
         """Parse one datagram's bytes on a link and dispatch the messages; never raises."""

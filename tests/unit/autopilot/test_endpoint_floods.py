@@ -165,3 +165,41 @@ def test_token_bucket_takes_and_refills():
     lim = KindLimiter(rate_hz=0.0, burst=3.0)
     assert [lim.allow("a", 0.0) for _ in range(5)] == [True] * 3 + [False] * 2
     assert lim.allow("b", 0.0) and lim.suppressed == {"a": 2} and lim.total_suppressed == 2
+
+
+def test_a_forged_far_future_signing_timestamp_does_not_lock_out_the_signed_peer(paper):
+    """pymavlink records a stream's timestamp before checking the signature: without the
+    endpoint's own check, one forged frame stamped far in the future made every genuine frame of
+    that stream look replayed (all later setpoints of the companion dropped)."""
+    from flightcore.mavlink.signing import signing_timestamp
+
+    key = bytes(range(1, 33))
+    links = [FakeLink()]
+    core = AutopilotCore(paper, "px4", STATE)
+    clock = Clock()
+    ep = MavlinkEndpoint(links, core, None, rates=lambda: core.scenario.autopilot,
+                         truth=lambda: ({}, (0.0, 0.0, 0.0)), personality="px4", signing_key=key, clock=clock)
+
+    class Sink:
+        buf = b""
+
+        def write(self, b):
+            self.buf = bytes(b)
+
+    sink = Sink()
+    comp = M.MAVLink(sink, 1, 191)
+    comp.signing.secret_key = key
+    comp.signing.sign_outgoing = True
+    comp.signing.link_id = 0
+    comp.signing.timestamp = signing_timestamp(clock())
+    comp.send(M.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+    forged = bytearray(sink.buf)
+    forged[-12:-6] = (2**48 - 1).to_bytes(6, "little")      # far future; signature now wrong
+    links[0].inbox.append(bytes(forged))
+    ep.poll()
+    assert ep.counters.rx_signing == 1 and ep.counters.rx_messages == 0
+    for _ in range(3):
+        comp.send(M.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        links[0].inbox.append(sink.buf)
+        ep.poll()
+    assert ep.counters.rx_messages == 3 and ep.counters.rx_signing == 1
