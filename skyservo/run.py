@@ -60,7 +60,7 @@ from skyservo.supervise import on_sigterm as _on_sigterm  # noqa: F401
 
 log = logging.getLogger(__name__)
 
-PLANT_EXIT_CRASH = 3       # autopilot.app.EXIT_CRASH
+PLANT_EXIT_CRASH = 3       # skyservo.plant.EXIT_CRASH
 CHILDREN = ("plant", "companion")
 # Files a run writes into its folder; a previous run's are removed first (appending logs and a
 # stale metrics.json would mix two runs), a finished run's only with --overwrite. Nothing else in

@@ -1,6 +1,6 @@
 """The one MAVLink layer of skyservo: everything that knows MAVLink bytes lives in this package.
 
-Modules, each named for what it holds (docs/wire.md §13 has the layout):
+Modules, each named for what it holds (docs/wire.md §14 has the layout):
 
 * :mod:`.framing` — the X.25 CRC and frame iteration over datagrams / byte streams (MAVLink 2
   and 1, signed frames; garbage and partial frames counted, never raised);

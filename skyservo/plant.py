@@ -1,8 +1,10 @@
 """`skyservo plant`: PyBullet vehicle, emulated autopilot, camera frames over zenoh.
 
-The plant process runs sim/ (physics, wind, target, camera) and autopilot/ (MAVLink endpoint,
-modes, inner loop) in one loop on simulation time, and records every MAVLink message of both
-links in ``<out>/flight.tlog``. Per camera tick t_k (rates.outer_hz) it sends the vehicle
+The plant process composes sim/ (physics, wind, target, camera), autopilot/ (the emulated
+flight controller: MAVLink endpoint, modes, inner loop — it publishes no camera frames) and the
+camera-frame bus (:mod:`flightcore.frame_bus`) in one loop on simulation time; the links are the
+MAVLink layer's UDP transports (:mod:`flightcore.mavlink.transport`) and every MAVLink message of
+both links goes to ``<out>/flight.tlog`` (:mod:`flightcore.mavlink.tlog`). Per camera tick t_k (rates.outer_hz) it sends the vehicle
 telemetry due at t_k (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ...), publishes frame k
 and then the target truth on zenoh, sends the simulation truth of t_k, waits in lockstep for the
 setpoint of frame k-1
@@ -10,7 +12,8 @@ setpoint of frame k-1
 rates.inner_hz, physics substeps at rates.physics_hz with thrust and torques held.
 
 Exit codes: 0 at the scenario duration or on SIGTERM, 130 on Ctrl-C, 3 on a vehicle crash,
-2 on a configuration error (bad scenario key, bad URL, unreadable signing key).
+2 on a configuration error (bad scenario key, bad --mavlink/--gcs URL or --zenoh-listen
+endpoint — checked before anything is opened —, unreadable signing key).
 """
 
 from __future__ import annotations
@@ -29,12 +32,14 @@ from typing import Callable
 
 from autopilot import lockstep as ls
 from autopilot.core import AutopilotCore
-from autopilot.mavlink_endpoint import (TRUTH_STREAMS, VEHICLE_STREAMS, MavlinkEndpoint, UdpLink,
-                                        load_signing_key)
+from autopilot.mavlink_endpoint import MavlinkEndpoint
+from autopilot.telemetry import TRUTH_STREAMS, VEHICLE_STREAMS
 from flightcore.process import add_cv_threads_argument, set_cv_threads
 from flightcore.stage_timer import OFF, StageTimer
-from autopilot.tlog import TlogWriter
 from flightcore import wire
+from flightcore.mavlink.signing import load_signing_key
+from flightcore.mavlink.tlog import TlogWriter
+from flightcore.mavlink.transport import DEFAULT_PEER_TIMEOUT_S, FrameValidator, UdpTransport, parse_link_url
 from flightcore.config import Scenario, dump_scenario, load_scenario
 from flightcore.errors import ConfigError
 
@@ -53,6 +58,8 @@ class PlantOptions:
     duration : None = scenario.duration [s of sim time]. renderer : None = the scenario's
     camera.renderer, "none" = no camera (no frames published).
     max_wall_s : stop after this much wall time (tests), None = never.
+    peer_timeout_s : a link's bound peer is replaced by another valid sender only after this
+    much wall-time silence (docs/wire.md §1.1).
     stage_stats : write per-stage wall-time sums (JSON) here at the end (benchmarks/bench_e2e.py).
     """
 
@@ -68,6 +75,7 @@ class PlantOptions:
     renderer: str | None = None
     max_wall_s: float | None = None
     stage_stats: Path | None = None
+    peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S
 
 
 @dataclass
@@ -278,7 +286,7 @@ class PlantLoop:
                 core.t, core.state = plant.t, plant.state()
                 msg = f"vehicle crashed at t = {plant.t:.2f} s: {plant.crash_reason}"
                 log.error(msg)
-                ep.statustext(MAV_SEVERITY_EMERGENCY, f"CRASH: {plant.crash_reason}"[:50])
+                ep.statustext(MAV_SEVERITY_EMERGENCY, f"CRASH: {plant.crash_reason}"[:50], "crash")
                 ep.send_truth_now(core.snapshot())
                 return self._result(EXIT_CRASH, msg, plant.t)
 
@@ -298,7 +306,7 @@ class PlantLoop:
         return True
 
     def _wait_for_setpoint(self, t: float, k: int, awaited: int | None, stop: threading.Event) -> bool:
-        """Lockstep wait before stepping past t (DESIGN §4); False if stopped meanwhile."""
+        """Lockstep wait before stepping past t (docs/wire.md §11); False if stopped meanwhile."""
         wait_start = None
         last_republish = self.clock()
         matched: bool | None = None   # the publisher's matching status, read only while holding
@@ -396,18 +404,23 @@ def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event |
         tlog = TlogWriter(out / "flight.tlog")
     renderer = opts.renderer
     plant = plant_factory(scenario, renderer)
-    links: list[UdpLink] = []
+    links: list[UdpTransport] = []
     publisher = None
     endpoint = None
     try:
-        links.append(UdpLink(opts.mavlink, "mavlink"))
-        if opts.gcs:
-            links.append(UdpLink(opts.gcs, "gcs"))
+        # Only a valid (with a key: correctly signed) frame may bind a link's reply address.
+        for url, name in ((opts.mavlink, "mavlink"), (opts.gcs, "gcs")):
+            if url:
+                links.append(UdpTransport(url, name, validator=FrameValidator(opts.signing_key),
+                                          peer_timeout_s=opts.peer_timeout_s))
         core = AutopilotCore(scenario, personality, plant.state())
         if opts.zenoh_listen and renderer != "none":
-            from autopilot.zenoh_io import FramePublisher
+            from flightcore.frame_bus import FramePublisher
 
-            publisher = FramePublisher(opts.zenoh_listen, blocking=not opts.realtime)
+            try:
+                publisher = FramePublisher(opts.zenoh_listen, blocking=not opts.realtime)
+            except OSError as exc:   # endpoint in use or refused by zenoh: a configuration error
+                raise ConfigError(f"--zenoh-listen {opts.zenoh_listen!r}: {exc}") from None
 
         def make_endpoint(loop: PlantLoop) -> MavlinkEndpoint:
             return MavlinkEndpoint(links, core, tlog, rates=lambda: core.scenario.autopilot,
@@ -424,6 +437,8 @@ def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event |
     finally:
         if publisher is not None:
             publisher.close()
+        if endpoint is not None:
+            endpoint.close()   # logs what the flood limits held back, closes the links
         for link in links:
             link.close()
         if tlog is not None:
@@ -461,7 +476,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_cv_threads_argument(p)
 
 
+def validate_endpoints(args: argparse.Namespace) -> tuple[str, str | None, str | None]:
+    """--mavlink / --gcs / --zenoh-listen checked before anything is opened: (mavlink, gcs or
+    None, zenoh endpoint or None). ConfigError (one line, naming the value) otherwise."""
+    from flightcore.frame_bus import parse_zenoh_endpoint
+
+    mavlink = parse_link_url(args.mavlink, "--mavlink").text
+    gcs = None if args.gcs in (None, "", "none") else parse_link_url(args.gcs, "--gcs").text
+    zl = None if args.zenoh_listen in (None, "", "none") else parse_zenoh_endpoint(args.zenoh_listen,
+                                                                                     "--zenoh-listen")
+    return mavlink, gcs, zl
+
+
 def main(args: argparse.Namespace) -> int:
+    mavlink, gcs, zenoh_listen = validate_endpoints(args)   # before any file or socket is opened
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(out / "plant.log")
@@ -473,17 +501,11 @@ def main(args: argparse.Namespace) -> int:
     try:
         set_cv_threads(getattr(args, "cv_threads", 1))
         scenario = load_scenario(args.scenario, args.set)
-        key = None
-        if args.signing_key:
-            try:
-                key = load_signing_key(args.signing_key)
-            except (OSError, ValueError) as exc:
-                raise ConfigError(f"--signing-key: {exc}") from None
+        key = load_signing_key(args.signing_key) if args.signing_key else None
         if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
             raise ConfigError(f"--duration {args.duration!r} must be a positive number of seconds")
         opts = PlantOptions(
-            mavlink=args.mavlink, gcs=None if args.gcs in (None, "", "none") else args.gcs,
-            zenoh_listen=None if args.zenoh_listen in (None, "", "none") else args.zenoh_listen,
+            mavlink=mavlink, gcs=gcs, zenoh_listen=zenoh_listen,
             realtime=args.realtime, wait_for_companion=args.wait_for_companion,
             personality=args.personality, signing_key=key, out=out, duration=args.duration,
             renderer=args.renderer, stage_stats=args.stage_stats)
