@@ -39,6 +39,7 @@ from flightcore import wire
 from flightcore.config import Scenario, dump_scenario, load_scenario
 from flightcore.errors import CameraError, ConfigError, LinkTimeout
 from flightcore.process import add_cv_threads_argument, set_cv_threads
+from flightcore.run_folder import check_out_dir, write_atomic
 
 from companion import engage as eng
 from companion.calibration import Calibration, load_calibration
@@ -152,9 +153,9 @@ def _write_scenario(out: Path, sc: Scenario) -> None:
     text = dump_scenario(sc)
     path = out / "scenario.toml"
     if not path.exists():
-        path.write_text(text)
+        write_atomic(path, text)
     elif path.read_text() != text:
-        (out / "companion-scenario.toml").write_text(text)
+        write_atomic(out / "companion-scenario.toml", text)
         log.info("%s differs from this companion's scenario: wrote companion-scenario.toml", path)
 
 
@@ -375,9 +376,10 @@ def options_from_args(args: argparse.Namespace) -> CompanionOptions:
         log.warning("calibration %s is for %dx%d, the scenario camera is %dx%d", cal.source, *cal.image_size,
                     *sc.camera.resolution)
     key = load_signing_key(args.signing_key) if args.signing_key else None
+    out = check_out_dir(args.out, "--out") if args.out is not None else None
     return CompanionOptions(scenario=sc, mavlink=args.mavlink, camera=args.camera, zenoh_connect=args.zenoh_connect,
                             calibration=cal, autopilot=args.autopilot,
-                            arm=args.arm, dry_run=args.dry_run, signing_key=key, out=args.out,
+                            arm=args.arm, dry_run=args.dry_run, signing_key=key, out=out,
                             duration_s=args.duration, frame_clock=FrameClock(args.frame_clock),
                             heartbeat_timeout_s=args.heartbeat_timeout, camera_timeout_s=args.camera_timeout,
                             allow_external_offboard=getattr(args, "allow_external_offboard", False),

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import os
 import signal
 import threading
 import time
@@ -40,6 +39,7 @@ from flightcore import wire
 from flightcore.mavlink.signing import load_signing_key
 from flightcore.mavlink.tlog import TlogWriter
 from flightcore.mavlink.transport import DEFAULT_PEER_TIMEOUT_S, FrameValidator, UdpTransport, parse_link_url
+from flightcore.run_folder import check_out_dir, write_atomic
 from flightcore.config import Scenario, dump_scenario, load_scenario
 from flightcore.errors import ConfigError
 
@@ -376,9 +376,7 @@ def _write_if_changed(path: Path, text: str) -> None:
             return
     except OSError:
         pass
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_atomic(path, text)
 
 
 def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event | None = None,
@@ -490,7 +488,7 @@ def validate_endpoints(args: argparse.Namespace) -> tuple[str, str | None, str |
 
 def main(args: argparse.Namespace) -> int:
     mavlink, gcs, zenoh_listen = validate_endpoints(args)   # before any file or socket is opened
-    out = Path(args.out)
+    out = check_out_dir(args.out)   # a file, a path under a file, read-only: ConfigError, exit 2
     out.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(out / "plant.log")
     handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))

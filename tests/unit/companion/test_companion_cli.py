@@ -114,3 +114,21 @@ def test_config_errors_exit_2_with_one_line_before_anything_opens(tmp_path, argv
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("skyservo companion: ") and named in lines[0], r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("where", ["file", "under-file"])
+def test_out_that_cannot_be_a_folder_exits_2_naming_it(tmp_path, where):
+    """--out an existing file or a path under a file: one line naming it, exit 2, the file kept
+    (the old companion died with a FileExistsError / NotADirectoryError traceback)."""
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("keep me")
+    out = blocker if where == "file" else blocker / "run"
+    r = subprocess.run([sys.executable, "-m", "companion", "--out", str(out)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("skyservo companion: --out ") and str(out) in lines[0], r.stderr
+    assert blocker.read_text() == "keep me"

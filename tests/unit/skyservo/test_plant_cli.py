@@ -50,3 +50,17 @@ def test_a_zenoh_endpoint_in_use_is_a_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert err[-1].startswith(f"skyservo plant: --zenoh-listen 'tcp/127.0.0.1:{port}': zenoh: cannot listen on")
+
+
+@pytest.mark.parametrize("where", ["file", "under-file"])
+def test_out_that_cannot_be_a_folder_is_a_one_line_error(tmp_path, capsys, where):
+    """--out an existing file or a path under a file: exit 2 naming it, before any socket (the
+    old plant died with a FileExistsError / NotADirectoryError traceback)."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("keep me")
+    out = blocker if where == "file" else blocker / "run"
+    code = cli.main(["plant", "--out", str(out), "--renderer", "none"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("skyservo plant: --out ") and str(out) in err[0]
+    assert blocker.read_text() == "keep me"
