@@ -37,6 +37,8 @@ from autopilot.tlog import TlogWriter
 from flightcore import wire
 from flightcore.config import Scenario, dump_scenario, load_scenario
 from flightcore.errors import ConfigError
+from sim import link_impairment
+from sim.impaired_link import ImpairedLink
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +82,7 @@ class PlantResult:
     frames: int = 0
     counters: dict = field(default_factory=dict)
     lockstep_timeouts: int = 0
+    impairment: dict = field(default_factory=dict)   # link impairment counts (docs/notation.md [link])
 
 
 def _default_plant_factory(scenario: Scenario, renderer: str | None):
@@ -113,6 +116,14 @@ class PlantLoop:
         self.released_ms: int | None = None   # lockstep: companion messages handled up to this stamp
         self.stages = StageTimer() if opts.stage_stats is not None else OFF
         self.held_until_wall: float | None = None   # end of the --wait-for-companion hold
+        # Link impairment (sim/impaired_link.py): the wrapped companion link, if any; frames
+        # dropped before publishing and their stamps (the lockstep does not wait for their answer).
+        self.impairment = link_impairment.ImpairmentParams.from_scenario(scenario)
+        self.impaired = next((c.link for c in getattr(self.endpoint, "codecs", ())
+                              if isinstance(c.link, ImpairedLink)), None)
+        self._arrived_ms: int | None = None
+        self.frames_dropped = 0
+        self.dropped_stamps: set[int] = set()
 
     # truth -------------------------------------------------------------------------
 
@@ -160,6 +171,9 @@ class PlantLoop:
                                                                      self.cfg.streaming_window_s)):
             release_ms = None
         self.endpoint.poll(timeout_s, release_ms)
+        if self.impaired is not None and self.impaired.arrived_stamp_ms != self._arrived_ms:
+            self._arrived_ms = self.impaired.arrived_stamp_ms   # the companion streams, lost or late
+            self.last_setpoint_wall = self.clock()
         for sp in self.core.drain_received():
             self.last_setpoint_wall = self.clock()
             if self.latest_stamp_ms is None or sp.stamp_ms > self.latest_stamp_ms:
@@ -180,6 +194,10 @@ class PlantLoop:
 
     def publish_frame(self, t: float, seq: int) -> None:
         if self.publisher is None:
+            return
+        if link_impairment.frame_dropped(self.impairment, seq):   # camera.frame_drop
+            self.frames_dropped += 1
+            self.dropped_stamps.add(ls.stamp_ms(t))
             return
         st = self.stages
         stamp_us = int(round(t * 1e6))
@@ -258,6 +276,8 @@ class PlantLoop:
                     if not self._wait_for_setpoint(t, i // n_frame, awaited, stop):
                         return self._result(EXIT_OK, "stopped", t)
                     st.lap("lockstep_wait")
+                    if self.impaired is not None:
+                        self.impaired.release(t)   # delayed telemetry due by t_k (sim/impaired_link.py)
                     core.activate(None if self.cfg.realtime else awaited)
                     awaited = ls.stamp_ms(t)
                     anchor = self._pace(anchor, t, stop)
@@ -268,6 +288,8 @@ class PlantLoop:
                     st.lap("telemetry")
                     if self.cfg.realtime:
                         core.activate(None)
+                    elif self.impaired is not None and self.released_ms is not None:
+                        core.activate(self.released_ms)   # a delayed setpoint applies when it is released
                 if inner_tick:
                     thrust, torque = core.control(state, inner_dt)
                     st.lap("inner_loop")
@@ -305,14 +327,15 @@ class PlantLoop:
         self.poll(release_ms=awaited)  # frame k-1's messages may be here already (held since)
         while True:
             now = self.clock()
-            d = ls.decide(self.cfg, awaited_ms=awaited, latest_stamp_ms=self.latest_stamp_ms,
+            latest = self._lockstep_latest_ms(awaited)
+            d = ls.decide(self.cfg, awaited_ms=awaited, latest_stamp_ms=latest,
                           last_setpoint_wall=self.last_setpoint_wall, now_wall=now,
                           wait_started_wall=wait_start)
             if d is ls.Decision.STEP:
                 if self.held_until_wall is None:
                     self.held_until_wall = now
                     self.stages.start()   # the hold at t = 0 is not part of the loop's cost
-                if wait_start is not None and (self.latest_stamp_ms is None or self.latest_stamp_ms < awaited):
+                if wait_start is not None and (latest is None or latest < awaited):
                     self.lockstep_timeouts += 1  # timed out, or the companion stopped streaming
                     n = self.lockstep_timeouts
                     if n <= 10 or n % 100 == 0:
@@ -338,6 +361,17 @@ class PlantLoop:
             self.poll(0.002, release_ms=awaited)
             self.endpoint.keepalive(self.core.snapshot())
 
+    def _lockstep_latest_ms(self, awaited: int | None) -> int | None:
+        """The newest setpoint stamp the lockstep wait counts: received, or (link impairment)
+        arrived in the impairment queue whatever its fate, or the answer to a dropped frame."""
+        latest = self.latest_stamp_ms
+        if self.impaired is not None and self.impaired.arrived_stamp_ms is not None:
+            latest = max(latest if latest is not None else -1, self.impaired.arrived_stamp_ms)
+        if awaited is not None and awaited in self.dropped_stamps and latest is not None:
+            self.dropped_stamps.discard(awaited)
+            latest = max(latest, awaited)
+        return latest
+
     def _pace(self, anchor: ls.PaceAnchor | None, t: float, stop: threading.Event) -> ls.PaceAnchor | None:
         """Sleep (reading MAVLink meanwhile) so sim time follows the wall clock when paced."""
         if not ls.paced(self.cfg, last_setpoint_wall=self.last_setpoint_wall, now_wall=self.clock()):
@@ -357,7 +391,10 @@ class PlantLoop:
             self.stages.write(self.opts.stage_stats, sim_s=t, lockstep_waits=self.lockstep_waits,
                               lockstep_timeouts=self.lockstep_timeouts)
         c = self.endpoint.counters
-        return PlantResult(code, reason, t, self.frames, dict(vars(c)), self.lockstep_timeouts)
+        imp = self.impaired.counts() if self.impaired is not None else {}
+        if self.frames_dropped:
+            imp["frames_dropped"] = self.frames_dropped
+        return PlantResult(code, reason, t, self.frames, dict(vars(c)), self.lockstep_timeouts, imp)
 
 
 def _write_if_changed(path: Path, text: str) -> None:
@@ -404,6 +441,9 @@ def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event |
         if opts.gcs:
             links.append(UdpLink(opts.gcs, "gcs"))
         core = AutopilotCore(scenario, personality, plant.state())
+        impairment = link_impairment.ImpairmentParams.from_scenario(scenario)
+        if not impairment.link_identity:   # [link]: impair both directions of the companion link
+            links[0] = ImpairedLink(links[0], impairment, 1.0 / scenario.rates.outer_hz, lambda: core.t)
         if opts.zenoh_listen and renderer != "none":
             from autopilot.zenoh_io import FramePublisher
 
@@ -420,6 +460,8 @@ def run_plant(scenario: Scenario, opts: PlantOptions, *, stop: threading.Event |
         result = loop.run(stop)
         log.info("plant: %s at t = %.2f s (%d frames, counters %s)", result.reason, result.t, result.frames,
                  {k: v for k, v in result.counters.items() if v})
+        if result.impairment:
+            log.info("plant: link impairment %s", result.impairment)
         return result
     finally:
         if publisher is not None:

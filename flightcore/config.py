@@ -115,6 +115,8 @@ class CameraParams:
     blur_px: float = _f(0.0, "px", 0.0, 20.0, doc="Gaussian blur sigma")
     background: int = _f(150, "grey level", 0, 255, doc="uniform ground colour")
     noise_seed: int = _f(1, "-", 0, 2**32 - 1, doc="seed of the pixel noise stream")
+    frame_drop: float = _f(0.0, "-", 0.0, 1.0,
+                           doc="fraction of camera frames the plant drops before publishing (seeded by link.seed)")
 
 
 @dataclass(frozen=True)
@@ -244,6 +246,22 @@ class CompanionParams:
 
 
 @dataclass(frozen=True)
+class LinkParams:
+    """Impairments of the companion MAVLink link, both directions, in simulation time
+    (sim/link_impairment.py; docs/notation.md). The defaults impair nothing."""
+
+    loss: float = _f(0.0, "-", 0.0, 1.0, doc="fraction of datagrams lost, each direction")
+    delay_ms: float = _f(0.0, "ms", 0.0, 10000.0, doc="fixed one-way delay [ms of simulation time]")
+    jitter_ms: float = _f(0.0, "ms", 0.0, 10000.0,
+                          doc="extra delay drawn uniformly in [0, jitter_ms] per datagram [ms of simulation time]")
+    duplicate: float = _f(0.0, "-", 0.0, 1.0, doc="fraction of datagrams delivered twice")
+    reorder: float = _f(0.0, "-", 0.0, 1.0, doc="fraction of datagrams delivered after the next one")
+    outage_start_s: float = _f(0.0, "s", 0.0, 1e6, doc="start of a total outage (both directions)")
+    outage_s: float = _f(0.0, "s", 0.0, 1e6, doc="length of the outage; 0 = none")
+    seed: int = _f(1, "-", 0, 2**32 - 1, doc="seed of the link and frame-drop draws")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A whole flight: every number a run needs."""
 
@@ -259,6 +277,7 @@ class Scenario:
     inner: InnerLoop = field(default_factory=InnerLoop)
     autopilot: AutopilotParams = field(default_factory=AutopilotParams)
     companion: CompanionParams = field(default_factory=CompanionParams)
+    link: LinkParams = field(default_factory=LinkParams)
 
 
 # --------------------------------------------------------------------------------------------
@@ -494,7 +513,7 @@ def dump_scenario(s: Any, _prefix: str = "") -> str:
 
 
 def with_seed(s: Scenario, seed: int) -> Scenario:
-    """Derive every random stream (turbulence, mean wind, pixel noise) from one seed N.
+    """Derive every random stream (turbulence, mean wind, pixel noise, link) from one seed N.
 
     Used by ``--seed N``; without it the scenario's own seeds (the paper's) are used.
     """
@@ -502,10 +521,11 @@ def with_seed(s: Scenario, seed: int) -> Scenario:
 
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"--seed {seed!r} must be a non-negative integer")
-    state = np.random.SeedSequence(seed).generate_state(5, dtype=np.uint32)
+    state = np.random.SeedSequence(seed).generate_state(6, dtype=np.uint32)   # a prefix of 5 is unchanged
     wind = dataclasses.replace(s.wind, seeds=tuple(int(x) for x in state[:4]))
     camera = dataclasses.replace(s.camera, noise_seed=int(state[4]))
-    return dataclasses.replace(s, wind=wind, camera=camera)
+    link = dataclasses.replace(s.link, seed=int(state[5]))
+    return dataclasses.replace(s, wind=wind, camera=camera, link=link)
 
 
 def replace(obj: Any, **changes: Any) -> Any:

@@ -15,7 +15,7 @@ import pytest
 CORE_MODULES = [
     "flightcore.config", "flightcore.frames", "flightcore.sliding_mode", "flightcore.state",
     "flightcore.wire", "flightcore.errors",
-    "sim.wind", "sim.rigid_body",
+    "sim.wind", "sim.rigid_body", "sim.link_impairment", "sim.impaired_link",
     "autopilot.attitude_control", "autopilot.command_filter", "autopilot.modes",
     "autopilot.position_hold", "autopilot.thrust", "autopilot.lockstep", "autopilot.params",
     "companion.features", "companion.ibvs", "companion.estimator", "companion.setpoint",

@@ -103,7 +103,8 @@ def test_with_seed_derives_every_stream_deterministically():
     a, b, c = with_seed(Scenario(), 1), with_seed(Scenario(), 1), with_seed(Scenario(), 2)
     assert a == b and a.wind.seeds != c.wind.seeds and a.camera.noise_seed != c.camera.noise_seed
     assert a.wind.seeds != Scenario().wind.seeds
-    assert dataclasses.replace(a, wind=Scenario().wind, camera=Scenario().camera) == Scenario()
+    assert a.link.seed != c.link.seed and a.link.seed != Scenario().link.seed
+    assert dataclasses.replace(a, wind=Scenario().wind, camera=Scenario().camera, link=Scenario().link) == Scenario()
     with pytest.raises(ConfigError):
         with_seed(Scenario(), -1)
 

@@ -64,7 +64,8 @@ def test_seed_derives_every_random_stream_and_nothing_else(paper):
     assert set(a.wind.seeds).isdisjoint(b.wind.seeds)
     assert run.resolve(parse("--seed", "7")).wind.seeds == a.wind.seeds
     back = dataclasses.replace(a, wind=dataclasses.replace(a.wind, seeds=paper.wind.seeds),
-                               camera=dataclasses.replace(a.camera, noise_seed=paper.camera.noise_seed))
+                               camera=dataclasses.replace(a.camera, noise_seed=paper.camera.noise_seed),
+                               link=dataclasses.replace(a.link, seed=paper.link.seed))
     assert dump_scenario(back) == dump_scenario(paper)
     # without --seed: the paper's own seeds
     assert run.resolve(parse()).wind.seeds == (23341, 23342, 23343, 23344)
