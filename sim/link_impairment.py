@@ -36,6 +36,7 @@ import struct
 from dataclasses import dataclass, field, replace
 
 REORDER_HOLD_MAX_S = 0.1   # [s of sim time] a reordered datagram waits at most this long for a successor
+EPS_S = 1e-9               # [s] release times this close to now are due (sim time is i * dt in floats)
 _U64 = 2.0 ** 64
 _MAVLINK2_STX, _MAVLINK1_STX = 0xFD, 0xFE
 SET_ATTITUDE_TARGET_ID = 82
@@ -247,10 +248,10 @@ def due(q: QueueState, now_s: float) -> tuple[QueueState, tuple[bytes, ...]]:
     """Release every waiting copy due at now_s [s of sim time], in (release, order) order; a
     held reordered copy goes REORDER_HOLD_MAX_S after its release time if no successor came."""
     pending, held = q.pending, q.held
-    if held is not None and now_s >= held.release_s + REORDER_HOLD_MAX_S:
+    if held is not None and now_s + EPS_S >= held.release_s + REORDER_HOLD_MAX_S:
         pending, held = _insert(pending, replace(held, release_s=held.release_s + REORDER_HOLD_MAX_S)), None
     k = 0
-    while k < len(pending) and pending[k].release_s <= now_s:
+    while k < len(pending) and pending[k].release_s <= now_s + EPS_S:
         k += 1
     if not k and held is q.held:
         return q, ()

@@ -84,7 +84,7 @@ def test_delay_and_jitter_are_uniform_on_delay_to_delay_plus_jitter():
         assert now == ()                            # delayed: nothing at once
         (copy,) = q.pending
         delays.append(copy.release_s - float(i))
-        q, rel = li.due(q, copy.release_s - 1e-9)
+        q, rel = li.due(q, copy.release_s - 1e-6)
         assert rel == ()                            # not before its release time
         q, rel = li.due(q, copy.release_s)
         assert len(rel) == 1
@@ -123,7 +123,7 @@ def test_a_held_datagram_without_successor_goes_after_the_hold_limit():
     p = li.ImpairmentParams(reorder=1.0)
     q, now = li.schedule(p, li.QueueState(), li.Stream.DOWNLINK, _dgram(0), 1.0, 1000)
     assert now == () and q.held is not None
-    assert li.due(q, 1.0 + li.REORDER_HOLD_MAX_S - 1e-9)[1] == ()
+    assert li.due(q, 1.0 + li.REORDER_HOLD_MAX_S - 1e-6)[1] == ()
     assert li.due(q, 1.0 + li.REORDER_HOLD_MAX_S)[1] == (_dgram(0),)
 
 
