@@ -1,0 +1,80 @@
+"""`skyservo run` over an impaired companion link: 10 % loss each direction, 10 ms delay, 20 ms
+jitter and 5 % of the camera frames dropped (docs/reliability.md), a 10 s flight of the
+paper-fov80 scenario with the wind window moved into it (5..10 s), flown twice with one seed.
+
+Read back from the plant's flight.tlog and metrics.json: no failsafe, OFFBOARD held, all four
+markers in view from the first offboard sample on, the impairment counts in plant.log, and the
+two runs bit-identical (LOCAL_POSITION_NED) while lockstep held.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from autopilot.harness import tlog_messages
+
+pytestmark = pytest.mark.e2e
+
+DURATION_S = 10.0
+IMPAIRED = ["link.loss=0.1", "link.delay_ms=10", "link.jitter_ms=20", "camera.frame_drop=0.05",
+            "wind.start=5", "wind.end=10", "wind.turbulence_scale=0.2"]
+VEHICLE_COMPID = 1
+
+
+def _run(out: Path) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "CI"}
+    args = [sys.executable, "-m", "skyservo.cli", "run", "--scenario", "paper-fov80", "--duration", str(DURATION_S),
+            "--seed", "3", "--no-progress", "--out", str(out)]
+    for o in IMPAIRED:
+        args += ["--set", o]
+    return subprocess.run(args, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300, env=env)
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    outs = []
+    for name in ("a", "b"):
+        out = tmp_path_factory.mktemp("impaired") / name
+        proc = _run(out)
+        assert proc.returncode == 0, proc.stderr[-4000:]
+        outs.append(out)
+    return outs
+
+
+def _positions(msgs):
+    return [(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz) for m in msgs
+            if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcComponent() == VEHICLE_COMPID]
+
+
+def test_impaired_link_no_failsafe_target_kept(flights):
+    out = flights[0]
+    msgs = tlog_messages(out / "flight.tlog")
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == VEHICLE_COMPID]
+    assert not [t for t in texts if re.match(r"^(Failsafe|Guided timeout)", t, re.I)], texts
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["crashed"] is False
+    assert m["fov_retention"] == 1.0
+    assert m["offboard_time_s"] >= DURATION_S - 2.5      # engaged after ~1.3 s and kept
+    log = (out / "plant.log").read_text()
+    counts = re.search(r"link impairment (\{.*\})", log)
+    assert counts is not None, "the plant did not wrap the companion link"
+    c = eval(counts.group(1), {})   # the dict the plant logs
+    for d in ("downlink", "uplink"):
+        assert c[d]["lost"] > 0 and abs(c[d]["lost"] / c[d]["offered"] - 0.1) < 0.03, c
+        assert c[d]["delayed"] == c[d]["offered"] - c[d]["lost"]      # every survivor waited >= 10 ms
+    assert abs(c["frames_dropped"] / (DURATION_S * 50) - 0.05) < 0.025, c
+    assert "lockstep: no setpoint" not in log
+
+
+def test_impaired_runs_with_the_same_seed_are_bit_identical(flights):
+    a, b = (_positions(tlog_messages(f / "flight.tlog")) for f in flights)
+    assert len(a) == len(b) == int(DURATION_S * 50) + 1
+    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
+    assert first is None, f"first difference at time_boot_ms {a[first][0]}: {a[first]} != {b[first]}"
