@@ -17,6 +17,7 @@ import pytest
 from autopilot.harness import PlantThread, send_setpoint
 from flightcore.config import load_scenario
 from flightcore.frames import euler_from_quat, quat_from_euler
+from sim.link_impairment import ImpairmentParams, frame_dropped
 
 pytestmark = pytest.mark.integration
 HOVER = 2.0 * 9.81 / 30.0
@@ -82,11 +83,14 @@ def test_lost_setpoints_and_dropped_frames_cost_no_lockstep_timeout_and_counts_a
     sc = _scenario("link.loss=0.2", "camera.frame_drop=0.2", "link.seed=5")
     seqs, answered, carried, loop, offboard_ms = _fly(sc, 250)
     assert offboard_ms is not None
-    n = max(seqs)
-    missing = set(range(1, n + 1)) - set(seqs)
-    # frames: the plant's count of drops is what the client missed; 20 % within 5 sigma
-    assert loop.frames_dropped in (len(missing), len(missing) + 1)     # (+ one dropped after the last we read)
-    assert abs(len(missing) - 0.2 * n) <= 5 * math.sqrt(n * 0.2 * 0.8)
+    # frames: the client missed exactly the frames the model drops (from the first it saw:
+    # the subscriber may connect after the plant started); 20 % within 5 sigma
+    lo, hi = min(seqs), max(seqs)
+    missing = set(range(lo, hi + 1)) - set(seqs)
+    p = ImpairmentParams.from_scenario(sc)
+    assert missing == {k for k in range(lo, hi + 1) if frame_dropped(p, k)}
+    assert len(missing) <= loop.frames_dropped <= len(missing) + lo + 1
+    assert abs(len(missing) - 0.2 * (hi - lo)) <= 5 * math.sqrt((hi - lo) * 0.2 * 0.8)
     up = loop.impaired.counts()["uplink"]
     # every uplink datagram the client sent went through the model; survivors are what the plant took
     assert up["offered"] >= len(answered) and up["lost"] > 0
