@@ -10,7 +10,7 @@ figures do not depend on the machine's load):
 
 Cases: ``clean`` (no impairment), ``impaired`` (10 % loss, 10 ms delay, 20 ms jitter, 5 % frame
 drop), ``outage`` (a 2 s total outage from t = 30 s, in the wind), ``loss<L>`` (loss L alone, per
-``--sweep``). A run whose metrics.json exists is not flown again. Per run: failsafes (vehicle
+``--sweep``; with ``--sweep-start S`` from S s on, ``loss<L>_from<S>s``). A run whose metrics.json exists is not flown again. Per run: failsafes (vehicle
 STATUSTEXT ``Failsafe``/``Guided timeout`` with their simulation times), OFFBOARD entries and
 whether OFFBOARD was re-entered after the first failsafe, fov_retention, xy_err_rms_m.wind and
 offboard_time_s from metrics.json, and the plant's link-impairment counts from plant.log.
@@ -31,11 +31,14 @@ PX4_OFFBOARD = 6 << 16
 VEHICLE_COMPID, TRUTH_COMPID = 1, 25
 
 
-def cases(names: list[str], sweep: list[float]) -> dict[str, list[str]]:
+def cases(names: list[str], sweep: list[float], start_s: float = 0.0) -> dict[str, list[str]]:
     table = {"clean": [], "impaired": IMPAIRED, "outage": OUTAGE}
     out = {n: table[n] for n in names if n in table}
     for loss in sweep:
-        out[f"loss{round(loss * 100):02d}"] = [f"link.loss={loss}"]
+        if start_s > 0:
+            out[f"loss{round(loss * 100):02d}_from{start_s:g}s"] = [f"link.loss={loss}", f"link.start_s={start_s:g}"]
+        else:
+            out[f"loss{round(loss * 100):02d}"] = [f"link.loss={loss}"]
     return out
 
 
@@ -94,19 +97,22 @@ def main() -> int:
     p.add_argument("--root", type=Path, required=True)
     p.add_argument("--cases", default="clean,impaired,outage")
     p.add_argument("--sweep", default="", help="comma-separated loss fractions, e.g. 0.1,0.2,0.3")
+    p.add_argument("--sweep-start", type=float, default=0.0, metavar="S",
+                   help="the sweep's loss applies from S s of sim time on (link.start_s; after the engage)")
     p.add_argument("--scenario", default="paper-fov80")
     p.add_argument("--duration", type=float, default=80.0)
     p.add_argument("--report-only", action="store_true")
     a = p.parse_args()
     sweep = [float(x) for x in a.sweep.split(",") if x]
-    todo = cases([c for c in a.cases.split(",") if c], sweep)
+    todo = cases([c for c in a.cases.split(",") if c], sweep, a.sweep_start)
     results = {}
     for name, overrides in todo.items():
         out = a.root / name if a.report_only else fly(a.root, name, overrides, a.scenario, a.duration)
         if (out / "metrics.json").is_file():
             results[name] = {"set": overrides, **summarise(out)}
     a.root.mkdir(parents=True, exist_ok=True)
-    (a.root / "results.json").write_text(json.dumps(results, indent=1))
+    old = json.loads((a.root / "results.json").read_text()) if (a.root / "results.json").is_file() else {}
+    (a.root / "results.json").write_text(json.dumps({**old, **results}, indent=1))
     print("| case | --set | failsafes [s] | re-engaged | fov_retention | xy RMS wind [m] | offboard [s] |")
     print("|---|---|---|---|---|---|---|")
     for name, r in results.items():

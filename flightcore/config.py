@@ -256,6 +256,8 @@ class LinkParams:
                           doc="extra delay drawn uniformly in [0, jitter_ms] per datagram [ms of simulation time]")
     duplicate: float = _f(0.0, "-", 0.0, 1.0, doc="fraction of datagrams delivered twice")
     reorder: float = _f(0.0, "-", 0.0, 1.0, doc="fraction of datagrams delivered after the next one")
+    start_s: float = _f(0.0, "s", 0.0, 1e6,
+                        doc="loss, delay, jitter, duplicate and reorder apply to datagrams sent from this time on")
     outage_start_s: float = _f(0.0, "s", 0.0, 1e6, doc="start of a total outage (both directions)")
     outage_s: float = _f(0.0, "s", 0.0, 1e6, doc="length of the outage; 0 = none")
     seed: int = _f(1, "-", 0, 2**32 - 1, doc="seed of the link and frame-drop draws")

@@ -14,6 +14,7 @@ the same seed impair the same datagrams in the same way.
 
 Per datagram (each direction on its own stream), with u0..u4 uniform in [0, 1):
 
+* sent before start_s: delivered at once (only the outage applies);
 * inside the outage window [outage_start_s, outage_start_s + outage_s) of send time: lost;
 * lost if u0 < loss;
 * delivered once, or twice if u1 < duplicate; copy i after delay_s + u(2+i) * jitter_s;
@@ -53,13 +54,15 @@ class Stream(enum.IntEnum):
 @dataclass(frozen=True)
 class ImpairmentParams:
     """loss, duplicate, reorder, frame_drop : fractions in [0, 1]. delay_s, jitter_s : [s of
-    sim time], >= 0. outage_start_s, outage_s : the total-outage window [s of sim time]."""
+    sim time], >= 0. start_s : loss, delay, jitter, duplicate and reorder apply to datagrams sent
+    from this sim time on [s]. outage_start_s, outage_s : the total-outage window [s of sim time]."""
 
     loss: float = 0.0
     delay_s: float = 0.0
     jitter_s: float = 0.0
     duplicate: float = 0.0
     reorder: float = 0.0
+    start_s: float = 0.0
     outage_start_s: float = 0.0
     outage_s: float = 0.0
     frame_drop: float = 0.0
@@ -70,7 +73,7 @@ class ImpairmentParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and 0.0 <= v <= 1.0):
                 raise ValueError(f"link impairment {name} = {v!r} must be a fraction in [0, 1]")
-        for name in ("delay_s", "jitter_s", "outage_start_s", "outage_s"):
+        for name in ("delay_s", "jitter_s", "start_s", "outage_start_s", "outage_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"link impairment {name} = {v!r} must be finite and >= 0")
@@ -86,7 +89,7 @@ class ImpairmentParams:
         """From a :class:`flightcore.config.Scenario` (``[link]`` in ms, ``camera.frame_drop``)."""
         ln = scenario.link
         return cls(loss=ln.loss, delay_s=ln.delay_ms * 1e-3, jitter_s=ln.jitter_ms * 1e-3, duplicate=ln.duplicate,
-                   reorder=ln.reorder, outage_start_s=ln.outage_start_s, outage_s=ln.outage_s,
+                   reorder=ln.reorder, start_s=ln.start_s, outage_start_s=ln.outage_start_s, outage_s=ln.outage_s,
                    frame_drop=scenario.camera.frame_drop, seed=ln.seed)
 
 
@@ -216,11 +219,14 @@ def schedule(p: ImpairmentParams, q: QueueState, stream: Stream, data: bytes, se
     c = replace(c, offered=c.offered + 1)
     if in_outage(p, send_s):
         return replace(q, counts=replace(c, outage=c.outage + 1)), ()
-    u = uniforms(p.seed, stream, key)
+    if send_s < p.start_s:   # before link.start_s: delivered as sent (the outage aside)
+        u, delay_s, jitter_s = (1.0, 1.0, 0.0, 0.0, 1.0), 0.0, 0.0
+    else:
+        u, delay_s, jitter_s = uniforms(p.seed, stream, key), p.delay_s, p.jitter_s
     if u[0] < p.loss:
         return replace(q, counts=replace(c, lost=c.lost + 1)), ()
     n_copies = 2 if u[1] < p.duplicate else 1
-    delays = [p.delay_s + u[2 + i] * p.jitter_s for i in range(n_copies)]
+    delays = [delay_s + u[2 + i] * jitter_s for i in range(n_copies)]
     order = q.next_order
     copies = [Delivery(send_s + d, order + i, data) for i, d in enumerate(delays)]
     order += n_copies

@@ -21,11 +21,11 @@ def test_defaults_impair_nothing_and_the_paper_file_lists_them(paper):
 
 def test_overrides_reach_the_model_in_si_units():
     s = load_scenario("paper", ["link.loss=0.1", "link.delay_ms=10", "link.jitter_ms=20", "link.duplicate=0.01",
-                                "link.reorder=0.02", "link.outage_start_s=30", "link.outage_s=2",
+                                "link.reorder=0.02", "link.start_s=4", "link.outage_start_s=30", "link.outage_s=2",
                                 "camera.frame_drop=0.05", "link.seed=9"])
     p = ImpairmentParams.from_scenario(s)
     assert (p.loss, p.delay_s, p.jitter_s, p.duplicate, p.reorder) == (0.1, 0.01, 0.02, 0.01, 0.02)
-    assert (p.outage_start_s, p.outage_s, p.frame_drop, p.seed) == (30.0, 2.0, 0.05, 9)
+    assert (p.start_s, p.outage_start_s, p.outage_s, p.frame_drop, p.seed) == (4.0, 30.0, 2.0, 0.05, 9)
     assert scenario_from_table(tomllib.loads(dump_scenario(s))) == s    # round trip
 
 
@@ -37,6 +37,7 @@ def test_overrides_reach_the_model_in_si_units():
     ("link.delay_ms=-5", r"link\.delay_ms = -5\.0 out of range, must be >= 0\.0 ms"),
     ("link.jitter_ms=inf", r"link\.jitter_ms must be finite"),
     ("link.outage_s=-1", r"link\.outage_s = -1\.0 out of range"),
+    ("link.start_s=-1", r"link\.start_s = -1\.0 out of range"),
     ("camera.frame_drop=1.01", r"camera\.frame_drop = 1\.01 out of range"),
     ("link.los=0.1", r"unknown key 'link\.los'"),
     ("link.loss=true", r"link\.loss must be a number"),

@@ -138,6 +138,13 @@ def test_outage_window_loses_everything_in_it_and_nothing_outside():
     assert not li.in_outage(li.ImpairmentParams(outage_start_s=30.0), 30.0)   # outage_s = 0: none
 
 
+def test_start_time_leaves_earlier_datagrams_alone():
+    p = li.ImpairmentParams(loss=1.0, delay_s=0.05, duplicate=1.0, reorder=1.0, start_s=10.0)
+    q, out = _run(p, n=2000)                        # t = 0.01 .. 20 s
+    assert [i for _, i in out] == list(range(999))  # sent before 10 s: at once, once, in order
+    assert q.counts.lost == 1001 and q.counts.delayed == 0
+
+
 def test_same_seed_same_fates_other_seed_other_fates():
     p = li.ImpairmentParams(loss=0.2, delay_s=0.01, jitter_s=0.02, duplicate=0.1, reorder=0.1, seed=7)
     a, b = _run(p, n=3000), _run(p, n=3000)
