@@ -268,16 +268,24 @@ class PlantLoop:
                     snap = core.snapshot()
                     ep.send_due(snap, VEHICLE_STREAMS)
                     st.lap("telemetry")
-                    self.publish_frame(t, i // n_frame)
-                    ep.send_due(snap, TRUTH_STREAMS)
-                    st.lap("telemetry")
+                    # Impaired link (sim/impaired_link.py): frame k goes out after the wait and
+                    # the delayed telemetry due by t_k, so the companion has that with frame k.
+                    late = self.impaired is not None and i > 0 and i < n_total
+                    if not late:
+                        self.publish_frame(t, i // n_frame)
+                        ep.send_due(snap, TRUTH_STREAMS)
+                        st.lap("telemetry")
                     if i >= n_total:
                         return self._result(EXIT_OK, "duration reached", t)
                     if not self._wait_for_setpoint(t, i // n_frame, awaited, stop):
                         return self._result(EXIT_OK, "stopped", t)
                     st.lap("lockstep_wait")
                     if self.impaired is not None:
-                        self.impaired.release(t)   # delayed telemetry due by t_k (sim/impaired_link.py)
+                        self.impaired.release(t)
+                    if late:
+                        self.publish_frame(t, i // n_frame)
+                        ep.send_due(snap, TRUTH_STREAMS)
+                        st.lap("telemetry")
                     core.activate(None if self.cfg.realtime else awaited)
                     awaited = ls.stamp_ms(t)
                     anchor = self._pace(anchor, t, stop)

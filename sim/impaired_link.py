@@ -6,9 +6,10 @@ that interface. Simulation time comes from ``clock_sim`` (the plant loop's curre
 
 Downlink (plant -> companion): a datagram sent at sim time s is impaired with key (round(s ms),
 first message id, count). Zero-delay copies go out at once; delayed ones only when the plant
-loop calls :meth:`release` — right after each lockstep wait (autopilot/app.py), when the
-companion has answered the previous frame and cannot still be using telemetry of that frame's
-time. The companion therefore sees a copy due in (t_{k-1}, t_k] from frame k on, in every run.
+loop calls :meth:`release` — right after each lockstep wait at t_k (autopilot/app.py), when the
+companion has answered frame k-1 and cannot still be using telemetry of its time; the plant
+then publishes frame k. The companion therefore has every copy due by t_k when frame k comes,
+and none due later, in every run.
 
 Uplink (companion -> plant): wall-clock arrival times are not deterministic, so a datagram's
 send time is taken from what it carries: the companion answers frame k (stamp t_k) with a
