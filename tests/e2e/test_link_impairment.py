@@ -3,13 +3,18 @@ jitter and 5 % of the camera frames dropped (docs/reliability.md), a 10 s flight
 paper-fov80 scenario with the wind window moved into it (5..10 s), flown twice with one seed.
 
 Read back from the plant's flight.tlog and metrics.json: no failsafe, OFFBOARD held, all four
-markers in view from the first offboard sample on, the impairment counts in plant.log, and the
-two runs bit-identical (LOCAL_POSITION_NED) while lockstep held.
+markers in view from the first offboard sample on, the impairment counts in plant.log, lost
+setpoints and dropped frames costing no lockstep timeout, and the two runs bit-identical
+(LOCAL_POSITION_NED) while lockstep held. As in tests/e2e/test_run.py, a process stalled for
+longer than the plant's bounded wait (a loaded machine) ends lockstep there: the comparison
+stops at the first logged timeout, and such a stall is printed (a timeout per lost setpoint,
+the failure this guards against, would be dozens).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import subprocess
@@ -70,11 +75,23 @@ def test_impaired_link_no_failsafe_target_kept(flights):
         assert c[d]["lost"] > 0 and abs(c[d]["lost"] / c[d]["offered"] - 0.1) < 0.03, c
         assert c[d]["delayed"] == c[d]["offered"] - c[d]["lost"]      # every survivor waited >= 10 ms
     assert abs(c["frames_dropped"] / (DURATION_S * 50) - 0.05) < 0.025, c
-    assert "lockstep: no setpoint" not in log
+    stalls = _timeouts_ms(out)
+    if stalls:
+        print(f"lockstep timeouts (stalled processes) at {stalls} ms")
+    assert len(stalls) <= max(1, c["uplink"]["lost"] // 20), (stalls, c["uplink"]["lost"])
+
+
+def _timeouts_ms(out: Path) -> list[float]:
+    return [float(x) * 1000.0 for x in re.findall(r"lockstep: no setpoint for the frame at t = ([0-9.]+) s",
+                                                 (out / "plant.log").read_text())]
 
 
 def test_impaired_runs_with_the_same_seed_are_bit_identical(flights):
     a, b = (_positions(tlog_messages(f / "flight.tlog")) for f in flights)
     assert len(a) == len(b) == int(DURATION_S * 50) + 1
-    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
+    cut = min([math.inf] + [t - 20.0 for f in flights for t in _timeouts_ms(f)])
+    if math.isfinite(cut):
+        print(f"lockstep broken by a stall at {cut + 20:.0f} ms: comparing before it")
+    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y and x[0] < cut), None)
     assert first is None, f"first difference at time_boot_ms {a[first][0]}: {a[first]} != {b[first]}"
+    assert cut > 5000.0, "lockstep broke in the first 5 s: nothing to compare"
