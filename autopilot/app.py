@@ -155,9 +155,12 @@ class PlantLoop:
         pass the stamp already released, so a datagram that races the loop is handled at the
         same simulation time in every run. Otherwise everything is handled at once.
         """
+        # The window includes the longest lockstep wait: holding back must not stop in the middle
+        # of a wait for a slow companion, or its next frame's commands would be handled early.
+        window_s = self.cfg.streaming_window_s + self.cfg.timeout_s
         if release_ms is not None and (self.cfg.realtime or not self.cfg.wait_for_companion
                                        or not ls.companion_streaming(self.last_setpoint_wall, self.clock(),
-                                                                     self.cfg.streaming_window_s)):
+                                                                     window_s)):
             release_ms = None
         self.endpoint.poll(timeout_s, release_ms)
         for sp in self.core.drain_received():

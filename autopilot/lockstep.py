@@ -3,8 +3,11 @@
 DESIGN §4: one frame of actuation delay. The setpoint computed from frame k (stamped t_k, in
 whole milliseconds) is applied from t_{k+1}; the plant renders and publishes frame k+1 while the
 companion works on frame k. Before stepping past t_{k+1} the plant waits — at most
-``timeout_s`` of wall time — for the setpoint stamped round(t_k ms), but only while a companion
-is streaming (a setpoint received within the last ``streaming_window_s`` of wall time).
+``timeout_s`` of wall time — for the setpoint stamped round(t_k ms), but only if a companion
+is streaming when the wait begins (a setpoint received within the last ``streaming_window_s``
+of wall time). The bound is a dead-companion guard, not a deadline: it is long (5 s by
+default) so that a slow companion on a loaded machine never hits it, and every time it does
+the loop logs it (lockstep is lost from that frame on).
 Otherwise it advances at wall-clock pace, so failsafes fire in simulation time as on a real
 vehicle. ``wait_for_companion`` holds simulation time at 0 until the first setpoint. In
 ``realtime`` mode nothing waits and the loop is paced to the wall clock.
@@ -33,7 +36,7 @@ class LockstepConfig:
 
     realtime: bool = False
     wait_for_companion: bool = False
-    timeout_s: float = 0.5
+    timeout_s: float = 5.0
     streaming_window_s: float = STREAMING_WINDOW_S
 
 
@@ -65,10 +68,14 @@ def decide(cfg: LockstepConfig, *, awaited_ms: int | None, latest_stamp_ms: int 
         return Decision.STEP
     if latest_stamp_ms is not None and latest_stamp_ms >= awaited_ms:
         return Decision.STEP
-    if not companion_streaming(last_setpoint_wall, now_wall, cfg.streaming_window_s):
-        return Decision.STEP
-    if wait_started_wall is not None and now_wall - wait_started_wall >= cfg.timeout_s:
-        return Decision.STEP  # bounded wait: give up on this frame's setpoint
+    if wait_started_wall is None:
+        # Whether to wait at all is decided once, when the wait would begin; a wait that began
+        # ends only with its setpoint or after timeout_s, so a companion that is merely slow
+        # (a loaded machine) never changes the physics (docs/architecture.md, time model).
+        streaming = companion_streaming(last_setpoint_wall, now_wall, cfg.streaming_window_s)
+        return Decision.WAIT if streaming else Decision.STEP
+    if now_wall - wait_started_wall >= cfg.timeout_s:
+        return Decision.STEP  # bounded wait: give up on this frame's setpoint (logged by the loop)
     return Decision.WAIT
 
 

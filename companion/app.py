@@ -53,6 +53,11 @@ log = logging.getLogger(__name__)
 
 POLL_SLICE_S = 0.02          # camera wait slice between MAVLink polls [s of wall time]
 ATTITUDE_WAIT_S = 0.02       # autopilot clock: wait this long for the frame's ATTITUDE [s of wall time]
+# (sent before the frame: it is in the socket by the time the frame is read, so this only
+# bounds a plant that stopped streaming it). The target truth follows the frame on zenoh and
+# may trail it by more than that on a loaded machine: on the autopilot clock it is waited for
+# up to autopilot.lockstep_timeout (the plant's own bound). Every wait that runs out is logged
+# ("lockstep: no ... for the frame at t = ..."): that frame was computed from older data.
 CLOCK_MATCH_S = 2.0          # "auto" frame clock: stamps within this of the autopilot's time are its clock
 
 
@@ -206,6 +211,7 @@ class Companion:
         self.abort: str | None = None
         self._warned: set[str] = set()
         self.pump_until_ms: int | None = None
+        self.lockstep_misses = 0     # autopilot clock: frames computed without their own data
         self.stages = StageTimer() if opts.stage_stats is not None else OFF
         self._reset_run_state()
 
@@ -293,7 +299,8 @@ class Companion:
         if self.frame_clock == "replay":
             return self.attitude.latest()
         if self.frame_clock == "autopilot":
-            self._wait_for(lambda: (s := self.attitude.latest()) is not None and s.t >= t - 5e-4)
+            if not self._wait_for(lambda: (s := self.attitude.latest()) is not None and s.t >= t - 5e-4):
+                self._missed("ATTITUDE", t, ATTITUDE_WAIT_S)
         sample = self.attitude.at(t, max_gap_s=0.1)
         if sample is None:
             sample = self.attitude.latest()
@@ -310,6 +317,7 @@ class Companion:
         from exactly that telemetry, or two runs could differ.
         """
         deadline = time.monotonic() + ATTITUDE_WAIT_S
+        self.pump()   # what is already in the socket counts, however late this thread runs
         while not ready():
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
@@ -322,16 +330,28 @@ class Companion:
         """LOCAL_POSITION_NED velocity at frame time t (waits for the frame's sample on the
         autopilot clock when the plant streams it at least at the frame rate)."""
         if self.frame_clock == "autopilot" and self.sc.autopilot.position_hz >= self.sc.rates.outer_hz:
-            self._wait_for(lambda: (s := self.velocity.latest()) is not None and s[0] >= t - 5e-4)
+            if not self._wait_for(lambda: (s := self.velocity.latest()) is not None and s[0] >= t - 5e-4):
+                self._missed("LOCAL_POSITION_NED", t, ATTITUDE_WAIT_S)
         return self.velocity.at(t, max_gap_s=0.1)
 
     def _target_at(self, stamp_us: int) -> tuple[float, ...] | None:
-        """Target truth at the frame stamp; on the autopilot clock waits (bounded) for the sample
-        published with the frame (another zenoh key, so it may arrive just after it)."""
+        """Target truth at the frame stamp; on the autopilot clock waits (at most
+        autopilot.lockstep_timeout of wall time) for the sample published with the frame
+        (another zenoh key, so it may arrive well after it on a loaded machine)."""
         wait = getattr(self.target, "wait_for", None)
         if self.frame_clock == "autopilot" and wait is not None:
-            wait(stamp_us, ATTITUDE_WAIT_S)
+            bound_s = self.sc.autopilot.lockstep_timeout
+            if not wait(stamp_us, bound_s):
+                self._missed("target truth", stamp_us * 1e-6, bound_s)
         return self.target.at(stamp_us)
+
+    def _missed(self, what: str, t: float, waited_s: float) -> None:
+        """A lockstep wait ran out: frame t is computed from older data (logged, counted)."""
+        self.lockstep_misses += 1
+        n = self.lockstep_misses
+        if n <= 10 or n % 100 == 0:
+            log.warning("lockstep: no %s for the frame at t = %.3f s after %.3f s of wall time; "
+                        "using the latest (%d so far)", what, t, waited_s, n)
 
     def _intrinsics(self, frame: Frame) -> tuple[float, float, float, float]:
         cal = self.opts.calibration

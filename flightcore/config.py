@@ -223,8 +223,8 @@ class AutopilotParams:
     position_hz: float = _f(50.0, "Hz", 0.0, 1000.0, doc="LOCAL_POSITION_NED")
     attitude_target_hz: float = _f(50.0, "Hz", 0.0, 1000.0, doc="ATTITUDE_TARGET")
     truth_hz: float = _f(50.0, "Hz", 0.0, 1000.0, doc="simulation truth DEBUG_FLOAT_ARRAY")
-    lockstep_timeout: float = _f(0.5, "s", 0.0, 60.0, lo_open=True,
-                                 doc="wall-time bound on waiting for frame k's setpoint")
+    lockstep_timeout: float = _f(5.0, "s", 0.0, 60.0, lo_open=True,
+                                 doc="wall-time bound on waiting for frame k's setpoint (a dead-companion guard)")
 
 
 @dataclass(frozen=True)

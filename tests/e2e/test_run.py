@@ -237,10 +237,15 @@ def test_the_wind_is_felt_with_the_drag_of_eq7(loop):
 
 
 def lockstep_held_until_ms(*flights: Flight) -> float:
-    """time_boot_ms up to which every run kept lockstep: the first frame whose setpoint came
-    later than autopilot.lockstep_timeout (truth setpoint_latency_ms, measured by the plant when
-    it reads the setpoint) means a process stalled for longer than the plant waits, and from
-    there the plant went on without it (DESIGN §4). Minus one frame. inf if none did."""
+    """time_boot_ms up to which every run kept lockstep, minus one frame; inf if all did.
+
+    Lockstep is lost only where a process gave up waiting, and both log every such frame
+    (docs/architecture.md, time model): the plant, when frame k's setpoint did not come within
+    autopilot.lockstep_timeout of wall time ("lockstep: no setpoint for the frame at t = ..."),
+    and the companion, when the telemetry or target truth of its frame did not come in time
+    ("lockstep: no target truth for the frame at t = ..."). A setpoint later than the bound
+    (truth setpoint_latency_ms, measured by the plant) is one the plant had stepped on without.
+    """
     bound_ms = load_scenario("paper").autopilot.lockstep_timeout * 1000.0
     cut = math.inf
     for f in flights:
@@ -248,11 +253,11 @@ def lockstep_held_until_ms(*flights: Flight) -> float:
         late = np.flatnonzero((f.truth.t > 0.1) & np.isfinite(lat) & (lat > bound_ms))
         if late.size:
             cut = min(cut, f.truth.t[late[0]] * 1000.0 - 20.0)
-        # A frame whose setpoint never came leaves no latency reading; the plant logs it.
-        timeouts = re.findall(r"lockstep: no setpoint for the frame at t = ([0-9.]+) s",
-                              (f.out / "plant.log").read_text())
-        if timeouts:
-            cut = min(cut, float(timeouts[0]) * 1000.0 - 20.0)
+        for name in ("plant.log", "companion.log"):
+            missed = re.findall(r"lockstep: no [A-Za-z_ ]+ for the frame at t = ([0-9.]+) s",
+                                (f.out / name).read_text())
+            if missed:
+                cut = min(cut, min(float(t) for t in missed) * 1000.0 - 20.0)
     return cut
 
 

@@ -100,6 +100,52 @@ def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
         assert h.loop.lockstep_waits - waits0 >= 5        # at least the five slow answers
 
 
+def test_a_companion_slower_than_a_second_keeps_lockstep_with_the_default_timeout():
+    """A loaded machine: frame k's answer takes 1.2 s of wall time, longer than the old 0.5 s
+    bound and the 1 s streaming window. With the scenario's default bound the plant still waits
+    for it, so every setpoint drives exactly the frame after its own (physics independent of
+    wall time) and no lockstep wait ends without its setpoint."""
+    sc = _scenario()
+    slow_s = 1.2
+    assert sc.autopilot.lockstep_timeout > 2 * slow_s
+    with PlantThread(sc) as h:
+        c = h.companion
+        _engage(h, quat_from_euler(0.0, 0.0, 0.0))
+        now = _recv(c, "ATTITUDE").time_boot_ms
+        echo_companion(c, now + 200, quat_from_euler(0.0, 0.0, 0.0), HOVER)
+        timeouts0 = h.loop.lockstep_timeouts
+        yaw_of: dict[int, float] = {}
+        targets = []
+        slow_left = 2
+        while len(yaw_of) < 12:
+            m = c.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            if m.get_type() == "ATTITUDE_TARGET":
+                targets.append(m)
+            if m.get_type() != "ATTITUDE" or m.time_boot_ms in yaw_of:
+                continue
+            if len(yaw_of) in (3, 8) and slow_left:
+                slow_left -= 1
+                time.sleep(slow_s)          # the companion is busy (or starved of CPU)
+            yaw_of[m.time_boot_ms] = 0.001 * (len(yaw_of) + 1)
+            send_setpoint(c, m.time_boot_ms, quat_from_euler(0.0, 0.0, yaw_of[m.time_boot_ms]), HOVER)
+        for _ in range(200):                # the ATTITUDE_TARGETs of the last answered frames
+            m = c.recv_match(type="ATTITUDE_TARGET", blocking=True, timeout=0.05)
+            if m is not None:
+                targets.append(m)
+            if targets and targets[-1].time_boot_ms - 40 >= max(yaw_of):
+                break
+        assert h.loop.lockstep_timeouts == timeouts0
+    checked = 0
+    for tgt in targets:
+        src = tgt.time_boot_ms - 40       # ATTITUDE_TARGET at t_j: frame j-2's setpoint
+        if src in yaw_of:
+            assert euler_from_quat(tgt.q)[2] == pytest.approx(yaw_of[src], abs=2e-6), tgt.time_boot_ms
+            checked += 1
+    assert checked >= 10
+
+
 def _failsafe_timing(tlog_path, last_sp_stamp):
     """From the plant's own log: (receipt bound lo, hi) of the last setpoint and the failsafe
     tick, in sim seconds. Records are in processing order; ATTITUDE is at 100 Hz."""

@@ -39,6 +39,16 @@ def test_wait_is_bounded_by_the_timeout():
     assert _d(started=9.5, now=10.0) is Decision.STEP
 
 
+def test_a_wait_that_began_outlasts_the_streaming_window():
+    # A slow companion (a loaded machine): the wait began while it streamed, so only its own
+    # setpoint or the timeout ends it, not the streaming window running out meanwhile.
+    slow = LockstepConfig(timeout_s=5.0)
+    assert _d(cfg=slow, last_wall=9.9, started=10.0, now=12.5) is Decision.WAIT
+    assert _d(cfg=slow, last_wall=9.9, started=10.0, now=12.5, latest=20) is Decision.STEP
+    assert _d(cfg=slow, last_wall=9.9, started=10.0, now=15.0) is Decision.STEP
+    assert LockstepConfig().timeout_s == 5.0
+
+
 def test_no_companion_means_no_wait():
     assert _d(last_wall=None, latest=None) is Decision.STEP
     assert _d(last_wall=8.9, now=10.0) is Decision.STEP   # stopped streaming > 1 s ago
