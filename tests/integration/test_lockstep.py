@@ -26,7 +26,11 @@ INNER_S = 0.01
 
 
 def _scenario(*overrides):
-    return load_scenario("paper", ["wind.enabled=false", "duration=60.0", *overrides])
+    # The clients here stop answering on purpose; a short dead-companion guard keeps the wall
+    # time each such stop costs well inside the clients' receive timeouts. The default bound
+    # (5 s) is what the slow-companion test below runs with.
+    return load_scenario("paper", ["wind.enabled=false", "duration=60.0", "autopilot.lockstep_timeout=0.5",
+                                   *overrides])
 
 
 def _recv(conn, mtype, cond=lambda m: True, n=5000):
@@ -40,19 +44,23 @@ def _ack(conn, command, *params):
 
 
 def _engage(h, q, mode=(29.0, 6.0, 0.0)):
-    """Stream 1.2 s of setpoints, switch to the offboard mode, return the last telemetry ms."""
+    """Stream 1.2 s of setpoints, switch to the offboard mode while still answering every frame
+    (a lockstep plant waits for each answer), return the last telemetry ms answered."""
     c = h.companion
     start = _recv(c, "ATTITUDE").time_boot_ms
     echo_companion(c, start + 1200, q, HOVER)
-    assert _ack(c, 176, *mode).result == M.MAV_RESULT_ACCEPTED
-    return _recv(c, "ATTITUDE").time_boot_ms
+    c.mav.command_long_send(1, 1, 176, 0, *mode, 0.0, 0.0, 0.0, 0.0)
+    seen = echo_companion(c, start + 1400, q, HOVER)
+    acks = [m for m in seen.get("COMMAND_ACK", []) if m.command == 176]
+    assert acks and acks[0].result == M.MAV_RESULT_ACCEPTED
+    return seen["ATTITUDE"][-1].time_boot_ms
 
 
 def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
     sc = _scenario("autopilot.lockstep_timeout=5.0")
     with PlantThread(sc) as h:
         c = h.companion
-        _engage(h, quat_from_euler(0.0, 0.0, 0.0))
+        now = _engage(h, quat_from_euler(0.0, 0.0, 0.0))
         # answer each tick t_k with a distinctive yaw, every 5th one 0.15 s late (wall time;
         # answers stay in order).
         # The plant sends the telemetry of t_{k+2} only after stepping past t_{k+1}, which it
@@ -62,8 +70,7 @@ def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
         targets = []
         queue: list[tuple[float, int]] = []   # (wall time to answer, stamp)
         violations = []
-        # warm-up: a few immediate answers re-establish the stream after the engage exchange
-        now = _recv(c, "ATTITUDE").time_boot_ms
+        # warm-up: a few immediate answers
         echo_companion(c, now + 200, quat_from_euler(0.0, 0.0, 0.0), HOVER)
         first = None
         timeouts0, waits0 = h.loop.lockstep_timeouts, h.loop.lockstep_waits
@@ -105,15 +112,13 @@ def test_a_companion_slower_than_a_second_keeps_lockstep_with_the_default_timeou
     bound and the 1 s streaming window. With the scenario's default bound the plant still waits
     for it, so every setpoint drives exactly the frame after its own (physics independent of
     wall time) and no lockstep wait ends without its setpoint."""
-    sc = _scenario()
+    sc = load_scenario("paper", ["wind.enabled=false", "duration=60.0"])
     slow_s = 1.2
     assert sc.autopilot.lockstep_timeout > 2 * slow_s
     with PlantThread(sc) as h:
         c = h.companion
-        _engage(h, quat_from_euler(0.0, 0.0, 0.0))
-        now = _recv(c, "ATTITUDE").time_boot_ms
+        now = _engage(h, quat_from_euler(0.0, 0.0, 0.0))
         echo_companion(c, now + 200, quat_from_euler(0.0, 0.0, 0.0), HOVER)
-        timeouts0 = h.loop.lockstep_timeouts
         yaw_of: dict[int, float] = {}
         targets = []
         slow_left = 2
@@ -136,7 +141,7 @@ def test_a_companion_slower_than_a_second_keeps_lockstep_with_the_default_timeou
                 targets.append(m)
             if targets and targets[-1].time_boot_ms - 40 >= max(yaw_of):
                 break
-        assert h.loop.lockstep_timeouts == timeouts0
+        assert h.loop.lockstep_timeouts == 0          # every wait of the run ended with its setpoint
     checked = 0
     for tgt in targets:
         src = tgt.time_boot_ms - 40       # ATTITUDE_TARGET at t_j: frame j-2's setpoint
