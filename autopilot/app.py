@@ -110,6 +110,7 @@ class PlantLoop:
         self.frames = 0
         self.lockstep_timeouts = 0
         self.lockstep_waits = 0
+        self.lockstep_lost = False   # a wait ran out since the companion's last new setpoint
         self.released_ms: int | None = None   # lockstep: companion messages handled up to this stamp
         self.stages = StageTimer() if opts.stage_stats is not None else OFF
         self.held_until_wall: float | None = None   # end of the --wait-for-companion hold
@@ -155,18 +156,19 @@ class PlantLoop:
         pass the stamp already released, so a datagram that races the loop is handled at the
         same simulation time in every run. Otherwise everything is handled at once.
         """
-        # The window includes the longest lockstep wait: holding back must not stop in the middle
-        # of a wait for a slow companion, or its next frame's commands would be handled early.
-        window_s = self.cfg.streaming_window_s + self.cfg.timeout_s
+        # Held back while the companion keeps lockstep (simulation time, as the wait decides):
+        # never released early because the wall clock ran on (a slow companion, a stalled plant).
         if release_ms is not None and (self.cfg.realtime or not self.cfg.wait_for_companion
-                                       or not ls.companion_streaming(self.last_setpoint_wall, self.clock(),
-                                                                     window_s)):
+                                       or not ls.lockstep_streaming(self.latest_stamp_ms, release_ms,
+                                                                    self.lockstep_lost,
+                                                                    self.cfg.streaming_window_s)):
             release_ms = None
         self.endpoint.poll(timeout_s, release_ms)
         for sp in self.core.drain_received():
             self.last_setpoint_wall = self.clock()
             if self.latest_stamp_ms is None or sp.stamp_ms > self.latest_stamp_ms:
                 self.latest_stamp_ms = sp.stamp_ms
+                self.lockstep_lost = False   # the companion answers again
             pub = self.publish_wall.get(sp.stamp_ms)
             if pub is not None:
                 self.setpoint_latency_ms = (self.clock() - pub) * 1e3
@@ -309,14 +311,14 @@ class PlantLoop:
         while True:
             now = self.clock()
             d = ls.decide(self.cfg, awaited_ms=awaited, latest_stamp_ms=self.latest_stamp_ms,
-                          last_setpoint_wall=self.last_setpoint_wall, now_wall=now,
-                          wait_started_wall=wait_start)
+                          now_wall=now, wait_started_wall=wait_start, lost=self.lockstep_lost)
             if d is ls.Decision.STEP:
                 if self.held_until_wall is None:
                     self.held_until_wall = now
                     self.stages.start()   # the hold at t = 0 is not part of the loop's cost
                 if wait_start is not None and (self.latest_stamp_ms is None or self.latest_stamp_ms < awaited):
-                    self.lockstep_timeouts += 1  # timed out, or the companion stopped streaming
+                    self.lockstep_timeouts += 1  # timed out: lockstep lost until the companion answers
+                    self.lockstep_lost = True
                     n = self.lockstep_timeouts
                     if n <= 10 or n % 100 == 0:
                         log.warning("lockstep: no setpoint for the frame at t = %.3f s after %.3f s of wall "
@@ -343,7 +345,8 @@ class PlantLoop:
 
     def _pace(self, anchor: ls.PaceAnchor | None, t: float, stop: threading.Event) -> ls.PaceAnchor | None:
         """Sleep (reading MAVLink meanwhile) so sim time follows the wall clock when paced."""
-        if not ls.paced(self.cfg, last_setpoint_wall=self.last_setpoint_wall, now_wall=self.clock()):
+        if not ls.paced(self.cfg, last_setpoint_wall=self.last_setpoint_wall, now_wall=self.clock(),
+                        lost=self.lockstep_lost):
             return None
         anchor, delay = ls.pace(anchor, t, self.clock())
         end = self.clock() + delay

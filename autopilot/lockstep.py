@@ -4,10 +4,12 @@ DESIGN §4: one frame of actuation delay. The setpoint computed from frame k (st
 whole milliseconds) is applied from t_{k+1}; the plant renders and publishes frame k+1 while the
 companion works on frame k. Before stepping past t_{k+1} the plant waits — at most
 ``timeout_s`` of wall time — for the setpoint stamped round(t_k ms), but only if a companion
-is streaming when the wait begins (a setpoint received within the last ``streaming_window_s``
-of wall time). The bound is a dead-companion guard, not a deadline: it is long (5 s by
-default) so that a slow companion on a loaded machine never hits it, and every time it does
-the loop logs it (lockstep is lost from that frame on).
+is streaming when the wait begins: it answered a frame stamped within the last
+``streaming_window_s`` of *simulation* time and no wait has run out since its last answer
+(:func:`lockstep_streaming`; no wall time, so a stalled plant or companion never skips a wait).
+The bound is a dead-companion guard, not a deadline: it is long (5 s by default) so that a
+slow companion on a loaded machine never hits it, and every time it does the loop logs it
+(lockstep is lost from that frame on, until the companion answers again).
 Otherwise it advances at wall-clock pace, so failsafes fire in simulation time as on a real
 vehicle. ``wait_for_companion`` holds simulation time at 0 until the first setpoint. In
 ``realtime`` mode nothing waits and the loop is paced to the wall clock.
@@ -51,16 +53,24 @@ def companion_streaming(last_setpoint_wall: float | None, now_wall: float,
     return last_setpoint_wall is not None and now_wall - last_setpoint_wall <= window_s
 
 
+def lockstep_streaming(latest_stamp_ms: int | None, awaited_ms: int, lost: bool,
+                       window_s: float = STREAMING_WINDOW_S) -> bool:
+    """True iff the companion keeps lockstep: it answered a frame stamped within ``window_s`` of
+    simulation time before ``awaited_ms`` and no wait ran out since (``lost``)."""
+    return (not lost and latest_stamp_ms is not None
+            and latest_stamp_ms >= awaited_ms - int(round(window_s * 1000.0)))
+
+
 def decide(cfg: LockstepConfig, *, awaited_ms: int | None, latest_stamp_ms: int | None,
-           last_setpoint_wall: float | None, now_wall: float,
-           wait_started_wall: float | None) -> Decision:
+           now_wall: float, wait_started_wall: float | None, lost: bool = False) -> Decision:
     """What the loop does before stepping past the current camera tick.
 
     awaited_ms : stamp of the setpoint that must be applied from now on (frame k-1's when the
         loop stands at t_k), None at the first tick (nothing is due yet).
     latest_stamp_ms : the largest setpoint stamp received so far (None if none).
-    last_setpoint_wall : wall time of the last valid setpoint (None if none).
     wait_started_wall : when the current WAIT began (None if not waiting yet).
+    lost : a wait ran out since the companion's last new setpoint (do not wait again until it
+        answers).
     """
     if cfg.wait_for_companion and latest_stamp_ms is None:
         return Decision.HOLD
@@ -72,16 +82,17 @@ def decide(cfg: LockstepConfig, *, awaited_ms: int | None, latest_stamp_ms: int 
         # Whether to wait at all is decided once, when the wait would begin; a wait that began
         # ends only with its setpoint or after timeout_s, so a companion that is merely slow
         # (a loaded machine) never changes the physics (docs/architecture.md, time model).
-        streaming = companion_streaming(last_setpoint_wall, now_wall, cfg.streaming_window_s)
+        streaming = lockstep_streaming(latest_stamp_ms, awaited_ms, lost, cfg.streaming_window_s)
         return Decision.WAIT if streaming else Decision.STEP
     if now_wall - wait_started_wall >= cfg.timeout_s:
         return Decision.STEP  # bounded wait: give up on this frame's setpoint (logged by the loop)
     return Decision.WAIT
 
 
-def paced(cfg: LockstepConfig, *, last_setpoint_wall: float | None, now_wall: float) -> bool:
-    """True when the loop must follow the wall clock (realtime, or no companion streaming)."""
-    return cfg.realtime or not companion_streaming(last_setpoint_wall, now_wall, cfg.streaming_window_s)
+def paced(cfg: LockstepConfig, *, last_setpoint_wall: float | None, now_wall: float, lost: bool = False) -> bool:
+    """True when the loop must follow the wall clock (realtime, no companion streaming, or a
+    lockstep wait ran out since its last setpoint: ``lost``). Pacing changes only wall time."""
+    return cfg.realtime or lost or not companion_streaming(last_setpoint_wall, now_wall, cfg.streaming_window_s)
 
 
 @dataclass(frozen=True)

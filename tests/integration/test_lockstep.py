@@ -151,6 +151,49 @@ def test_a_companion_slower_than_a_second_keeps_lockstep_with_the_default_timeou
     assert checked >= 10
 
 
+def test_a_plant_stalled_for_seconds_of_wall_time_skips_no_wait():
+    """The plant's own process stalls (its clock jumps 1.5 s, more than the 1 s streaming
+    window) between receiving frame k-1's setpoint and deciding whether to wait for frame k's,
+    which comes 0.1 s late. Whether to wait is decided on simulation time, so it still waits:
+    no frame runs on an older setpoint, and nothing is logged as lost."""
+    sc = load_scenario("paper", ["wind.enabled=false", "duration=60.0"])
+    with PlantThread(sc) as h:
+        c = h.companion
+        now = _engage(h, quat_from_euler(0.0, 0.0, 0.0))
+        echo_companion(c, now + 200, quat_from_euler(0.0, 0.0, 0.0), HOVER)
+        offset = [0.0]
+        h.loop.clock = lambda: time.monotonic() + offset[0]
+        yaw_of: dict[int, float] = {}
+        targets = []
+        while len(yaw_of) < 12:
+            m = c.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            if m.get_type() == "ATTITUDE_TARGET":
+                targets.append(m)
+            if m.get_type() != "ATTITUDE" or m.time_boot_ms in yaw_of:
+                continue
+            if len(yaw_of) in (3, 8):
+                offset[0] += 1.5            # the plant "stalls": 1.5 s pass on its clock
+                time.sleep(0.1)             # and this frame's answer comes after its decision
+            yaw_of[m.time_boot_ms] = 0.001 * (len(yaw_of) + 1)
+            send_setpoint(c, m.time_boot_ms, quat_from_euler(0.0, 0.0, yaw_of[m.time_boot_ms]), HOVER)
+        for _ in range(200):
+            m = c.recv_match(type="ATTITUDE_TARGET", blocking=True, timeout=0.05)
+            if m is not None:
+                targets.append(m)
+            if targets and targets[-1].time_boot_ms - 40 >= max(yaw_of):
+                break
+        assert h.loop.lockstep_timeouts == 0
+    checked = 0
+    for tgt in targets:
+        src = tgt.time_boot_ms - 40       # ATTITUDE_TARGET at t_j: frame j-2's setpoint
+        if src in yaw_of:
+            assert euler_from_quat(tgt.q)[2] == pytest.approx(yaw_of[src], abs=2e-6), tgt.time_boot_ms
+            checked += 1
+    assert checked >= 10
+
+
 def _failsafe_timing(tlog_path, last_sp_stamp):
     """From the plant's own log: (receipt bound lo, hi) of the last setpoint and the failsafe
     tick, in sim seconds. Records are in processing order; ATTITUDE is at 100 Hz."""

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import pytest
 
-from autopilot.lockstep import Decision, LockstepConfig, PaceAnchor, companion_streaming, decide, pace, paced, stamp_ms
+from autopilot.lockstep import (Decision, LockstepConfig, PaceAnchor, companion_streaming, decide,
+                                lockstep_streaming, pace, paced, stamp_ms)
 
 LOCK = LockstepConfig(timeout_s=0.5)
 
 
-def _d(cfg=LOCK, awaited=20, latest=0, last_wall=9.9, now=10.0, started=None):
-    return decide(cfg, awaited_ms=awaited, latest_stamp_ms=latest, last_setpoint_wall=last_wall,
-                  now_wall=now, wait_started_wall=started)
+def _d(cfg=LOCK, awaited=20, latest=0, now=10.0, started=None, lost=False):
+    return decide(cfg, awaited_ms=awaited, latest_stamp_ms=latest, now_wall=now, wait_started_wall=started,
+                  lost=lost)
 
 
 def test_stamp_rounding_matches_both_sides():
@@ -31,7 +32,7 @@ def test_waits_for_the_due_setpoint_while_streaming():
     assert _d() is Decision.WAIT
     assert _d(latest=20) is Decision.STEP          # frame k-1's setpoint arrived
     assert _d(latest=40) is Decision.STEP          # a newer one too
-    assert _d(latest=None) is Decision.WAIT
+    assert _d(latest=None) is Decision.STEP        # no companion has answered: nothing to wait for
 
 
 def test_wait_is_bounded_by_the_timeout():
@@ -39,19 +40,30 @@ def test_wait_is_bounded_by_the_timeout():
     assert _d(started=9.5, now=10.0) is Decision.STEP
 
 
-def test_a_wait_that_began_outlasts_the_streaming_window():
+def test_a_wait_that_began_outlasts_any_wall_time_window():
     # A slow companion (a loaded machine): the wait began while it streamed, so only its own
-    # setpoint or the timeout ends it, not the streaming window running out meanwhile.
+    # setpoint or the timeout ends it.
     slow = LockstepConfig(timeout_s=5.0)
-    assert _d(cfg=slow, last_wall=9.9, started=10.0, now=12.5) is Decision.WAIT
-    assert _d(cfg=slow, last_wall=9.9, started=10.0, now=12.5, latest=20) is Decision.STEP
-    assert _d(cfg=slow, last_wall=9.9, started=10.0, now=15.0) is Decision.STEP
+    assert _d(cfg=slow, started=10.0, now=12.5) is Decision.WAIT
+    assert _d(cfg=slow, started=10.0, now=12.5, latest=20) is Decision.STEP
+    assert _d(cfg=slow, started=10.0, now=15.0) is Decision.STEP
     assert LockstepConfig().timeout_s == 5.0
 
 
+def test_whether_to_wait_depends_on_simulation_time_only():
+    # A companion that answered frame k-1 is waited for however long ago (wall time) that was:
+    # a plant or companion stalled for seconds on a loaded machine skips no wait.
+    for now in (10.0, 11.5, 1000.0):
+        assert _d(awaited=6240, latest=6220, now=now) is Decision.WAIT
+    assert lockstep_streaming(5240, 6240, lost=False)             # within 1 s of simulation time
+    assert not lockstep_streaming(5220, 6240, lost=False)
+    assert not lockstep_streaming(None, 6240, lost=False)
+
+
 def test_no_companion_means_no_wait():
-    assert _d(last_wall=None, latest=None) is Decision.STEP
-    assert _d(last_wall=8.9, now=10.0) is Decision.STEP   # stopped streaming > 1 s ago
+    assert _d(latest=None) is Decision.STEP
+    assert _d(awaited=2020, latest=0) is Decision.STEP    # no answer for over 1 s of simulation time
+    assert _d(lost=True) is Decision.STEP                 # a wait ran out since its last answer
 
 
 def test_first_tick_and_realtime_never_wait():
@@ -61,8 +73,8 @@ def test_first_tick_and_realtime_never_wait():
 
 def test_wait_for_companion_holds_until_first_setpoint():
     cfg = LockstepConfig(wait_for_companion=True)
-    assert _d(cfg=cfg, awaited=None, latest=None, last_wall=None) is Decision.HOLD
-    assert _d(cfg=cfg, awaited=None, latest=0, last_wall=9.99) is Decision.STEP
+    assert _d(cfg=cfg, awaited=None, latest=None) is Decision.HOLD
+    assert _d(cfg=cfg, awaited=None, latest=0) is Decision.STEP
     # once started it behaves like plain lockstep
     assert _d(cfg=cfg, awaited=20, latest=0) is Decision.WAIT
 
@@ -71,6 +83,7 @@ def test_paced_only_without_a_streaming_companion_or_in_realtime():
     assert paced(LOCK, last_setpoint_wall=None, now_wall=3.0)
     assert not paced(LOCK, last_setpoint_wall=2.5, now_wall=3.0)
     assert paced(LockstepConfig(realtime=True), last_setpoint_wall=2.5, now_wall=3.0)
+    assert paced(LOCK, last_setpoint_wall=2.5, now_wall=3.0, lost=True)   # a wait ran out
 
 
 def test_pace_follows_the_wall_clock():
