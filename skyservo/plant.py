@@ -121,14 +121,15 @@ class PlantLoop:
         self.frames = 0
         self.lockstep_timeouts = 0
         self.lockstep_waits = 0
+        self.lockstep_lost = False   # a wait ran out since the companion's last new setpoint
         self.released_ms: int | None = None   # lockstep: companion messages handled up to this stamp
         self.stages = StageTimer() if opts.stage_stats is not None else OFF
         self.held_until_wall: float | None = None   # end of the --wait-for-companion hold
         # Link impairment (sim/impaired_link.py): the wrapped companion link, if any; frames
         # dropped before publishing and their stamps (the lockstep does not wait for their answer).
         self.impairment = link_impairment.ImpairmentParams.from_scenario(scenario)
-        self.impaired = next((c.link for c in getattr(self.endpoint, "codecs", ())
-                              if isinstance(c.link, ImpairedLink)), None)
+        self.impaired = next((lk.transport for lk in self.endpoint.links
+                              if isinstance(lk.transport, ImpairedLink)), None)
         self._arrived_ms: int | None = None
         self.frames_dropped = 0
         self.dropped_stamps: set[int] = set()
@@ -174,18 +175,24 @@ class PlantLoop:
         pass the stamp already released, so a datagram that races the loop is handled at the
         same simulation time in every run. Otherwise everything is handled at once.
         """
+        # Held back while the companion keeps lockstep (simulation time, as the wait decides):
+        # never released early because the wall clock ran on (a slow companion, a stalled plant).
         if release_ms is not None and (self.cfg.realtime or not self.cfg.wait_for_companion
-                                       or not ls.companion_streaming(self.last_setpoint_wall, self.clock(),
-                                                                     self.cfg.streaming_window_s)):
+                                       or not ls.lockstep_streaming(self._lockstep_latest_ms(release_ms, consume=False),
+                                                                    release_ms,
+                                                                    self.lockstep_lost,
+                                                                    self.cfg.streaming_window_s)):
             release_ms = None
         self.endpoint.poll(timeout_s, release_ms)
         if self.impaired is not None and self.impaired.arrived_stamp_ms != self._arrived_ms:
             self._arrived_ms = self.impaired.arrived_stamp_ms   # the companion streams, lost or late
             self.last_setpoint_wall = self.clock()
+            self.lockstep_lost = False
         for sp in self.core.drain_received():
             self.last_setpoint_wall = self.clock()
             if self.latest_stamp_ms is None or sp.stamp_ms > self.latest_stamp_ms:
                 self.latest_stamp_ms = sp.stamp_ms
+                self.lockstep_lost = False   # the companion answers again
             pub = self.publish_wall.get(sp.stamp_ms)
             if pub is not None:
                 self.setpoint_latency_ms = (self.clock() - pub) * 1e3
@@ -345,14 +352,14 @@ class PlantLoop:
             now = self.clock()
             latest = self._lockstep_latest_ms(awaited)
             d = ls.decide(self.cfg, awaited_ms=awaited, latest_stamp_ms=latest,
-                          last_setpoint_wall=self.last_setpoint_wall, now_wall=now,
-                          wait_started_wall=wait_start)
+                          now_wall=now, wait_started_wall=wait_start, lost=self.lockstep_lost)
             if d is ls.Decision.STEP:
                 if self.held_until_wall is None:
                     self.held_until_wall = now
                     self.stages.start()   # the hold at t = 0 is not part of the loop's cost
                 if wait_start is not None and (latest is None or latest < awaited):
-                    self.lockstep_timeouts += 1  # timed out, or the companion stopped streaming
+                    self.lockstep_timeouts += 1  # timed out: lockstep lost until the companion answers
+                    self.lockstep_lost = True
                     n = self.lockstep_timeouts
                     if n <= 10 or n % 100 == 0:
                         log.warning("lockstep: no setpoint for the frame at t = %.3f s after %.3f s of wall "
@@ -377,20 +384,23 @@ class PlantLoop:
             self.poll(0.002, release_ms=awaited)
             self.endpoint.keepalive(self.core.snapshot())
 
-    def _lockstep_latest_ms(self, awaited: int | None) -> int | None:
+    def _lockstep_latest_ms(self, awaited: int | None, consume: bool = True) -> int | None:
         """The newest setpoint stamp the lockstep wait counts: received, or (link impairment)
-        arrived in the impairment queue whatever its fate, or the answer to a dropped frame."""
+        arrived in the impairment queue whatever its fate, or the answer to a dropped frame
+        (``consume``: that dropped frame is then settled; False only looks)."""
         latest = self.latest_stamp_ms
         if self.impaired is not None and self.impaired.arrived_stamp_ms is not None:
             latest = max(latest if latest is not None else -1, self.impaired.arrived_stamp_ms)
         if awaited is not None and awaited in self.dropped_stamps and latest is not None:
-            self.dropped_stamps.discard(awaited)
+            if consume:
+                self.dropped_stamps.discard(awaited)
             latest = max(latest, awaited)
         return latest
 
     def _pace(self, anchor: ls.PaceAnchor | None, t: float, stop: threading.Event) -> ls.PaceAnchor | None:
         """Sleep (reading MAVLink meanwhile) so sim time follows the wall clock when paced."""
-        if not ls.paced(self.cfg, last_setpoint_wall=self.last_setpoint_wall, now_wall=self.clock()):
+        if not ls.paced(self.cfg, last_setpoint_wall=self.last_setpoint_wall, now_wall=self.clock(),
+                        lost=self.lockstep_lost):
             return None
         anchor, delay = ls.pace(anchor, t, self.clock())
         end = self.clock() + delay

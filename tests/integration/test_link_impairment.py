@@ -44,7 +44,7 @@ def _fly(sc, n_frames: int):
     in OFFBOARD, the loop, the ms OFFBOARD was first seen)."""
     import zenoh
 
-    from autopilot.zenoh_io import peer_config
+    from flightcore.wire import zenoh_peer_config as peer_config
     from flightcore import wire
 
     endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"

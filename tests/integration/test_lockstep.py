@@ -26,7 +26,11 @@ INNER_S = 0.01
 
 
 def _scenario(*overrides):
-    return load_scenario("paper", ["wind.enabled=false", "duration=60.0", *overrides])
+    # The clients here stop answering on purpose; a short dead-companion guard keeps the wall
+    # time each such stop costs well inside the clients' receive timeouts. The default bound
+    # (5 s) is what the slow-companion test below runs with.
+    return load_scenario("paper", ["wind.enabled=false", "duration=60.0", "autopilot.lockstep_timeout=0.5",
+                                   *overrides])
 
 
 def _recv(conn, mtype, cond=lambda m: True, n=5000):
@@ -40,19 +44,23 @@ def _ack(conn, command, *params):
 
 
 def _engage(h, q, mode=(29.0, 6.0, 0.0)):
-    """Stream 1.2 s of setpoints, switch to the offboard mode, return the last telemetry ms."""
+    """Stream 1.2 s of setpoints, switch to the offboard mode while still answering every frame
+    (a lockstep plant waits for each answer), return the last telemetry ms answered."""
     c = h.companion
     start = _recv(c, "ATTITUDE").time_boot_ms
     echo_companion(c, start + 1200, q, HOVER)
-    assert _ack(c, 176, *mode).result == M.MAV_RESULT_ACCEPTED
-    return _recv(c, "ATTITUDE").time_boot_ms
+    c.mav.command_long_send(1, 1, 176, 0, *mode, 0.0, 0.0, 0.0, 0.0)
+    seen = echo_companion(c, start + 1400, q, HOVER)
+    acks = [m for m in seen.get("COMMAND_ACK", []) if m.command == 176]
+    assert acks and acks[0].result == M.MAV_RESULT_ACCEPTED
+    return seen["ATTITUDE"][-1].time_boot_ms
 
 
 def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
     sc = _scenario("autopilot.lockstep_timeout=5.0")
     with PlantThread(sc) as h:
         c = h.companion
-        _engage(h, quat_from_euler(0.0, 0.0, 0.0))
+        now = _engage(h, quat_from_euler(0.0, 0.0, 0.0))
         # answer each tick t_k with a distinctive yaw, every 5th one 0.15 s late (wall time;
         # answers stay in order).
         # The plant sends the telemetry of t_{k+2} only after stepping past t_{k+1}, which it
@@ -62,8 +70,7 @@ def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
         targets = []
         queue: list[tuple[float, int]] = []   # (wall time to answer, stamp)
         violations = []
-        # warm-up: a few immediate answers re-establish the stream after the engage exchange
-        now = _recv(c, "ATTITUDE").time_boot_ms
+        # warm-up: a few immediate answers
         echo_companion(c, now + 200, quat_from_euler(0.0, 0.0, 0.0), HOVER)
         first = None
         timeouts0, waits0 = h.loop.lockstep_timeouts, h.loop.lockstep_waits
@@ -98,6 +105,93 @@ def test_lockstep_waits_for_frame_k_setpoint_and_delays_it_one_frame():
         assert checked >= 25
         assert h.loop.lockstep_timeouts == timeouts0      # every wait ended with its setpoint
         assert h.loop.lockstep_waits - waits0 >= 5        # at least the five slow answers
+
+
+def test_a_companion_slower_than_a_second_keeps_lockstep_with_the_default_timeout():
+    """A loaded machine: frame k's answer takes 1.2 s of wall time, longer than the old 0.5 s
+    bound and the 1 s streaming window. With the scenario's default bound the plant still waits
+    for it, so every setpoint drives exactly the frame after its own (physics independent of
+    wall time) and no lockstep wait ends without its setpoint."""
+    sc = load_scenario("paper", ["wind.enabled=false", "duration=60.0"])
+    slow_s = 1.2
+    assert sc.autopilot.lockstep_timeout > 2 * slow_s
+    with PlantThread(sc) as h:
+        c = h.companion
+        now = _engage(h, quat_from_euler(0.0, 0.0, 0.0))
+        echo_companion(c, now + 200, quat_from_euler(0.0, 0.0, 0.0), HOVER)
+        yaw_of: dict[int, float] = {}
+        targets = []
+        slow_left = 2
+        while len(yaw_of) < 12:
+            m = c.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            if m.get_type() == "ATTITUDE_TARGET":
+                targets.append(m)
+            if m.get_type() != "ATTITUDE" or m.time_boot_ms in yaw_of:
+                continue
+            if len(yaw_of) in (3, 8) and slow_left:
+                slow_left -= 1
+                time.sleep(slow_s)          # the companion is busy (or starved of CPU)
+            yaw_of[m.time_boot_ms] = 0.001 * (len(yaw_of) + 1)
+            send_setpoint(c, m.time_boot_ms, quat_from_euler(0.0, 0.0, yaw_of[m.time_boot_ms]), HOVER)
+        for _ in range(200):                # the ATTITUDE_TARGETs of the last answered frames
+            m = c.recv_match(type="ATTITUDE_TARGET", blocking=True, timeout=0.05)
+            if m is not None:
+                targets.append(m)
+            if targets and targets[-1].time_boot_ms - 40 >= max(yaw_of):
+                break
+        assert h.loop.lockstep_timeouts == 0          # every wait of the run ended with its setpoint
+    checked = 0
+    for tgt in targets:
+        src = tgt.time_boot_ms - 40       # ATTITUDE_TARGET at t_j: frame j-2's setpoint
+        if src in yaw_of:
+            assert euler_from_quat(tgt.q)[2] == pytest.approx(yaw_of[src], abs=2e-6), tgt.time_boot_ms
+            checked += 1
+    assert checked >= 10
+
+
+def test_a_plant_stalled_for_seconds_of_wall_time_skips_no_wait():
+    """The plant's own process stalls (its clock jumps 1.5 s, more than the 1 s streaming
+    window) between receiving frame k-1's setpoint and deciding whether to wait for frame k's,
+    which comes 0.1 s late. Whether to wait is decided on simulation time, so it still waits:
+    no frame runs on an older setpoint, and nothing is logged as lost."""
+    sc = load_scenario("paper", ["wind.enabled=false", "duration=60.0"])
+    with PlantThread(sc) as h:
+        c = h.companion
+        now = _engage(h, quat_from_euler(0.0, 0.0, 0.0))
+        echo_companion(c, now + 200, quat_from_euler(0.0, 0.0, 0.0), HOVER)
+        offset = [0.0]
+        h.loop.clock = lambda: time.monotonic() + offset[0]
+        yaw_of: dict[int, float] = {}
+        targets = []
+        while len(yaw_of) < 12:
+            m = c.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            if m.get_type() == "ATTITUDE_TARGET":
+                targets.append(m)
+            if m.get_type() != "ATTITUDE" or m.time_boot_ms in yaw_of:
+                continue
+            if len(yaw_of) in (3, 8):
+                offset[0] += 1.5            # the plant "stalls": 1.5 s pass on its clock
+                time.sleep(0.1)             # and this frame's answer comes after its decision
+            yaw_of[m.time_boot_ms] = 0.001 * (len(yaw_of) + 1)
+            send_setpoint(c, m.time_boot_ms, quat_from_euler(0.0, 0.0, yaw_of[m.time_boot_ms]), HOVER)
+        for _ in range(200):
+            m = c.recv_match(type="ATTITUDE_TARGET", blocking=True, timeout=0.05)
+            if m is not None:
+                targets.append(m)
+            if targets and targets[-1].time_boot_ms - 40 >= max(yaw_of):
+                break
+        assert h.loop.lockstep_timeouts == 0
+    checked = 0
+    for tgt in targets:
+        src = tgt.time_boot_ms - 40       # ATTITUDE_TARGET at t_j: frame j-2's setpoint
+        if src in yaw_of:
+            assert euler_from_quat(tgt.q)[2] == pytest.approx(yaw_of[src], abs=2e-6), tgt.time_boot_ms
+            checked += 1
+    assert checked >= 10
 
 
 def _failsafe_timing(tlog_path, last_sp_stamp):
