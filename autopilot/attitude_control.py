@@ -1,21 +1,21 @@
 """Inner attitude loop: SGASMC on a non-singular fast terminal surface, Eq. (34)-(41).
 
-Equations (per axis star in {phi, theta, psi}; reference paper-and-physics.md §2.4):
+Equations (per axis star in {phi, theta, psi}; docs/notation.md §Corrected inner law):
 
 * Eq. (34): sigma = e + lambda1 sig^phi(e) + lambda2 sig^(chi/xi)(e_dot), with
   e = desired - actual (yaw error wrapped to [-pi, pi)) and e_dot = desired_dot - actual_dot,
   where the actual Euler-angle rates come from the body rates by Eq. (4)/(6).
 * Eq. (41): eta_sigma, the closed form of Omega3/Omega4 (same expression as Eq. (26)).
 * Eq. (27) / (28) or (49): u_a and the adaptive gain k (``inner.adaptive_law``).
-* Eq. (38)-(40), corrected as the reference derives them from the physics of Eq. (5) by
-  imposing e_ddot = -eta + u_a (near hover p ~ phi_dot, q ~ theta_dot, r ~ psi_dot):
+* Eq. (38)-(40), corrected as docs/notation.md §Corrected inner law derives them from the
+  physics of Eq. (5) by imposing e_ddot = -eta + u_a (near hover p ~ phi_dot, q ~ theta_dot, r ~ psi_dot):
 
       tau_phi   = Jxx [phi_dd_d   - ((Jyy - Jzz)/Jxx) theta_dot psi_dot + eta_phi   - u_a,phi]
       tau_theta = Jyy [theta_dd_d - ((Jzz - Jxx)/Jyy) phi_dot psi_dot   + eta_theta - u_a,theta]
       tau_psi   = Jzz [psi_dd_d   - ((Jxx - Jyy)/Jzz) theta_dot phi_dot + eta_psi   - u_a,psi]
 
-  each saturated to +-vehicle.torque_max. Deviations from the printed paper, all from the
-  reference: (38) and (39) swap the phi and theta channels (fixed: each torque uses its own
+  each saturated to +-vehicle.torque_max. Deviations from the printed paper, all listed in
+  docs/notation.md §Deviations: (38) and (39) swap the phi and theta channels (fixed: each torque uses its own
   axis); (38)-(40) print -phi_dd_d (fixed: +); (35)-(37) print + on the gyroscopic term, which
   contradicts Eq. (5) (fixed: the law cancels the physical coupling, as (38)-(40) already do).
 

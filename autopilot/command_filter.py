@@ -1,8 +1,8 @@
 """Second-order command filter for the desired attitude of the inner loop.
 
 The outer loop (companion, 50 Hz) sends phi_d, theta_d, psi_d as a staircase; Eq. (38)-(40)
-need phi_d_dot and phi_d_ddot as well (reference paper-and-physics.md §2.4: "use a 2nd-order
-command filter, e.g. omega_n ~ 20-30 rad/s with zeta = 1"). The filter is
+need phi_d_dot and phi_d_ddot as well (docs/notation.md §Corrected inner law: a 2nd-order
+command filter, omega_n in 20-30 rad/s with zeta = 1). The filter is
 
     x_ddot = omega_n^2 (r - x) - 2 zeta omega_n x_dot
 

@@ -200,7 +200,7 @@ class ModeState:
 
 
 def initial_mode_state(pers: Personality, armed: bool, t: float = 0.0) -> ModeState:
-    """The vehicle's start: the personality's hold mode (issue 3 §1), armed as the scenario says."""
+    """The vehicle's start: the personality's hold mode (docs/wire.md §13.1), armed as the scenario says."""
     return ModeState(mode=pers.hold_mode, armed=armed, mode_t=t)
 
 

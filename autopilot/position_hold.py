@@ -9,7 +9,7 @@ cascaded P loops (not the paper's controller):
 
 i.e. a PD on position with stiffness kp kv and damping kv (paper defaults kp = 1, kv = 1.5:
 omega_n = 1.22 rad/s, zeta = 0.61). The desired NED acceleration is mapped to an attitude and
-thrust by inverting m d_ddot = -T R e3 + m g e3 (reference §2.1), the same force mapping as the
+thrust by inverting m d_ddot = -T R e3 + m g e3 (docs/notation.md §Rigid body and drag), the same force mapping as the
 outer loop's (29)-(32):
 
     f = m (g e3 - a_d)       (thrust vector T R e3, NED)

@@ -1,4 +1,4 @@
-"""Flight metrics of DESIGN §5 from a tlog alone (used by run, inspect and the benchmarks).
+"""Flight metrics of docs/architecture.md §Run folder, from a tlog alone (used by run, inspect and the benchmarks).
 
 Every metric comes from the plant's simulation truth (DEBUG_FLOAT_ARRAY ``SIMTRUTH``, compid 25),
 never from the companion's own claims (its IBVS array is ignored here). Windows are by
@@ -167,7 +167,7 @@ def empty_metrics() -> dict:
 
 
 def compute_metrics(log: str | os.PathLike | Tlog | LogSeries, scenario: Scenario | None = None) -> dict:
-    """The metrics dict of DESIGN §5 (exactly ``METRIC_KEYS`` plus ``unavailable``).
+    """The metrics dict of docs/architecture.md §Run folder (exactly ``METRIC_KEYS`` plus ``unavailable``).
 
     Parameters
     ----------

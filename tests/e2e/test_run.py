@@ -187,7 +187,7 @@ def test_run_leaves_the_run_folder_and_prints_the_metrics(loop):
                                                  "wind.turbulence_scale=0.2", f"duration={LOOP_S!r}"]), 7)
     assert (loop.out / "scenario.toml").read_text() == dump_scenario(expected)
     assert expected.wind.seeds != load_scenario("paper").wind.seeds
-    # metrics.json has every key of DESIGN §5, and the table on stdout shows exactly it.
+    # metrics.json has every key of docs/architecture.md §Run folder, and the table on stdout shows exactly it.
     assert set(METRIC_KEYS) <= set(loop.metrics)
     assert loop.metrics["verdict"] == "ok" and loop.metrics["failsafes"] == []
     table = {k: v for k, v in loop.metrics.items() if k not in ("failsafes", "verdict")}
@@ -243,7 +243,7 @@ def lockstep_held_until_ms(*flights: Flight) -> float:
     """time_boot_ms up to which every run kept lockstep: the first frame whose setpoint came
     later than autopilot.lockstep_timeout (truth setpoint_latency_ms, measured by the plant when
     it reads the setpoint) means a process stalled for longer than the plant waits, and from
-    there the plant went on without it (DESIGN §4). Minus one frame. inf if none did."""
+    there the plant went on without it (docs/architecture.md §Time model). Minus one frame. inf if none did."""
     bound_ms = load_scenario("paper").autopilot.lockstep_timeout * 1000.0
     cut = math.inf
     for f in flights:

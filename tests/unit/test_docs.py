@@ -83,30 +83,10 @@ def test_citation_check_finds_what_it_must():
     assert list(_citations("# a (docs/notation.md\n    # §Vehicle limits)")) == [("notation", "Vehicle limits)")]
 
 
-# Files whose outside citations are replaced by the coordinator from notes/f-docs-citations.tsv
-# once their owners' branches have landed; empty this set then.
-PENDING = {
-    "autopilot/app.py",
-    "autopilot/attitude_control.py",
-    "autopilot/command_filter.py",
-    "autopilot/lockstep.py",
-    "autopilot/modes.py",
-    "autopilot/position_hold.py",
-    "autopilot/thrust.py",
-    "companion/camera_sources.py",
-    "companion/ibvs.py",
-    "companion/offboard.py",
-    "companion/setpoint.py",
-    "skyservo/metrics.py",
-    "tests/e2e/test_run.py",
-    "tests/unit/companion/test_offboard.py",
-}
-
-
 def test_no_code_comment_cites_a_document_outside_the_repository():
     this = Path(__file__).resolve()
     bad = [f"{p.relative_to(ROOT)}:{n}: {line.strip()}"
-           for p in _code_files() if p.resolve() != this and str(p.relative_to(ROOT)) not in PENDING
+           for p in _code_files() if p.resolve() != this
            for n, line in enumerate(p.read_text().splitlines(), 1) if OUTSIDE.search(line)]
     assert not bad, "outside citations (cite docs/architecture.md, notation.md, reproduction.md, wire.md):\n" \
         + "\n".join(bad)
