@@ -84,7 +84,7 @@ class AutopilotCore:
         return VehicleSnapshot(
             state=self.state, autopilot=self.pers.autopilot_type, base_mode=base, custom_mode=custom,
             system_status=modes.system_status(self.ms), landed_state=landed,
-            target_q=quat_from_euler(tgt.roll, tgt.pitch, tgt.yaw), target_rates=(0.0, 0.0, 0.0),
+            target_q_NB=quat_from_euler(tgt.roll, tgt.pitch, tgt.yaw), target_rates=(0.0, 0.0, 0.0),
             target_thrust_norm=tgt.thrust / self.scenario.vehicle.thrust_max, home=self.home)
 
     def command_arm(self, arm: bool, force: bool) -> tuple[int, str]:
@@ -151,7 +151,7 @@ class AutopilotCore:
         sc = self.scenario
         if sp is None:  # entered offboard without an activated setpoint yet: keep the last target
             return self.target
-        roll, pitch, yaw = euler_from_quat(sp.q)
+        roll, pitch, yaw = euler_from_quat(sp.q_NB)
         if self.pers.name == "px4":
             thrust = px4_thrust_newton(sp.thrust_norm, sc.vehicle)
         else:

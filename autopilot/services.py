@@ -201,8 +201,8 @@ class Services:
                 c.setpoints_rejected += 1
                 return
             yaw_ff = float(m.body_yaw_rate)
-        qn = tuple(v / norm for v in q)
-        sp = AttitudeSetpoint(int(m.time_boot_ms), qn, float(m.thrust), yaw_ff, mask,
+        q_NB = tuple(v / norm for v in q)
+        sp = AttitudeSetpoint(int(m.time_boot_ms), q_NB, float(m.thrust), yaw_ff, mask,
                               m.get_srcSystem(), m.get_srcComponent(), link.index, out.wall())
         if out.handler.setpoint(sp):
             c.setpoints_accepted += 1

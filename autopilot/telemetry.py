@@ -128,11 +128,11 @@ def vehicle_message(msg_id: int, snap: VehicleSnapshot, counters: Counters, wall
     if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
         return M.MAVLink_attitude_message, (ms, *s.euler, *s.omega_B)
     if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-        return M.MAVLink_attitude_quaternion_message, (ms, *s.quat, *s.omega_B, (0.0, 0.0, 0.0, 0.0))
+        return M.MAVLink_attitude_quaternion_message, (ms, *s.q_NB, *s.omega_B, (0.0, 0.0, 0.0, 0.0))
     if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
         return M.MAVLink_local_position_ned_message, (ms, *s.pos, *s.vel)
     if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-        return M.MAVLink_attitude_target_message, (ms, 0, tuple(snap.target_q), *snap.target_rates,
+        return M.MAVLink_attitude_target_message, (ms, 0, tuple(snap.target_q_NB), *snap.target_rates,
                                                    snap.target_thrust_norm)
     if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
         return M.MAVLink_heartbeat_message, (M.MAV_TYPE_QUADROTOR, snap.autopilot, snap.base_mode,

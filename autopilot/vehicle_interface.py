@@ -21,13 +21,13 @@ class AttitudeSetpoint:
     """A validated SET_ATTITUDE_TARGET.
 
     stamp_ms : time_boot_ms of the message (the companion's frame stamp, sim ms).
-    q : desired attitude NED->FRD (w, x, y, z), unit. thrust_norm : raw thrust field (0..1 PX4;
+    q_NB : desired attitude, body FRD -> NED (w, x, y, z), unit. thrust_norm : raw thrust field (0..1 PX4;
     ArduPilot: climb-rate command unless GUID_OPTIONS bit 3). yaw_rate_ff : body yaw rate feed
     forward [rad/s] or None. link : index of the link it came on. wall_time : reception [s].
     """
 
     stamp_ms: int
-    q: tuple[float, float, float, float]
+    q_NB: tuple[float, float, float, float]
     thrust_norm: float
     yaw_rate_ff: float | None
     type_mask: int
@@ -42,7 +42,7 @@ class VehicleSnapshot:
     """What the telemetry streams report, at simulation time ``state.t``.
 
     base_mode/custom_mode/autopilot/system_status : HEARTBEAT fields.
-    landed_state : MAV_LANDED_STATE. target_q / target_rates / target_thrust_norm : the
+    landed_state : MAV_LANDED_STATE. target_q_NB / target_rates / target_thrust_norm : the
     attitude target the inner loop is following (ATTITUDE_TARGET). home : NED [m].
     """
 
@@ -52,7 +52,7 @@ class VehicleSnapshot:
     custom_mode: int
     system_status: int
     landed_state: int
-    target_q: tuple[float, float, float, float]
+    target_q_NB: tuple[float, float, float, float]
     target_rates: tuple[float, float, float]
     target_thrust_norm: float
     home: tuple[float, float, float]

@@ -54,15 +54,15 @@ SECTION = "## Components"
 
 
 def _poses(scn: Scenario, n: int):
-    """n (vehicle_pos, quat, target) tuples: hovering near z_d above the moving target."""
+    """n (vehicle_pos, q_NB, target) tuples: hovering near z_d above the moving target."""
     rng = np.random.default_rng(1)
     out = []
     for k in range(n):
         tgt = target_state(0.1 * k, scn.target)
         pos = (tgt.pos[0] + rng.uniform(-0.2, 0.2), tgt.pos[1] + rng.uniform(-0.2, 0.2),
                -scn.outer.z_d + rng.uniform(-0.2, 0.2))
-        quat = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), tgt.yaw + rng.uniform(-0.3, 0.3))
-        out.append((pos, quat, tgt))
+        q_NB = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), tgt.yaw + rng.uniform(-0.3, 0.3))
+        out.append((pos, q_NB, tgt))
     return out
 
 
@@ -129,10 +129,10 @@ def _shifted(poses, forward: float, up: float = 0.0):
     """The poses moved ``forward`` metres along the vehicle's horizontal nose direction and
     ``up`` metres up."""
     out = []
-    for pos, quat, tgt in poses:
-        nose = quat_to_matrix(quat)[:, 0]
+    for pos, q_NB, tgt in poses:
+        nose = quat_to_matrix(q_NB)[:, 0]
         n = nose[:2] / np.linalg.norm(nose[:2])
-        out.append(((pos[0] + forward * n[0], pos[1] + forward * n[1], pos[2] - up), quat, tgt))
+        out.append(((pos[0] + forward * n[0], pos[1] + forward * n[1], pos[2] - up), q_NB, tgt))
     return out
 
 
@@ -218,8 +218,8 @@ def bench_detection_rate(frames: int = 100) -> list[tuple[str, float, list[tuple
                 for k in range(frames):
                     tgt = target_state(0.37 * k, tp)
                     pos = (tgt.pos[0] + rng.uniform(-0.2, 0.2), tgt.pos[1] + rng.uniform(-0.2, 0.2), -z)
-                    quat = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), rng.uniform(-3.0, 3.0))
-                    hits += det.detect(renderer.render(pos, quat, tgt)).count == 4
+                    q_NB = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), rng.uniform(-3.0, 3.0))
+                    hits += det.detect(renderer.render(pos, q_NB, tgt)).count == 4
                 width_px = marker * cam.focal_length * w / cam.sensor_size[0] / z
                 cells.append((z, width_px, hits / frames))
             out.append((f"{w}x{h}", marker, cells))

@@ -58,8 +58,8 @@ def render_run(run: Path) -> tuple[list[np.ndarray], object]:
         tgt = TargetState(float(truth["t"][i]), tuple(float(truth[f"target_pos_{a}"][i]) for a in "ned"),
                           (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), float(truth["target_yaw"][i]), 0.0)
         pos = tuple(float(truth[f"pos_{a}"][i]) for a in "ned")
-        quat = quat_from_euler(float(truth["roll"][i]), float(truth["pitch"][i]), float(truth["yaw"][i]))
-        frames.append(renderer.render(pos, quat, tgt))
+        q_NB = quat_from_euler(float(truth["roll"][i]), float(truth["pitch"][i]), float(truth["yaw"][i]))
+        frames.append(renderer.render(pos, q_NB, tgt))
     return frames, scn
 
 

@@ -9,7 +9,7 @@ the mode tables, the signing-key loader and STATUSTEXT chunking are the shared l
   companion clock on a drone); answers TIMESYNC requests;
 * waits for the autopilot heartbeat (sysid 1, compid 1) and learns the personality from it
   (PX4 / ArduPilot) unless one is forced;
-* SET_ATTITUDE_TARGET (type_mask: the three body rates ignored, thrust always sent; q NED -> FRD),
+* SET_ATTITUDE_TARGET (type_mask: the three body rates ignored, thrust always sent; q_NB body FRD -> NED),
   DEBUG_FLOAT_ARRAY with a documented layout, STATUSTEXT (chunked over 50 bytes);
 * DO_SET_MODE for offboard / hold and COMPONENT_ARM_DISARM; a COMMAND_ACK counts only if both
   its command and its target ids (ours, or 0/0 from an autopilot without the MAVLink 2
@@ -206,8 +206,8 @@ class OffboardClient:
                                                       M.MAV_STATE_ACTIVE))
             self._last_hb_sent = self._clock()
 
-    def send_attitude_target(self, time_boot_ms: int, q: tuple[float, float, float, float], thrust_norm: float) -> None:
-        """SET_ATTITUDE_TARGET: q NED -> FRD (w, x, y, z), thrust 0..1, body rates ignored."""
+    def send_attitude_target(self, time_boot_ms: int, q_NB: tuple[float, float, float, float], thrust_norm: float) -> None:
+        """SET_ATTITUDE_TARGET: q_NB (w, x, y, z; body FRD -> NED), thrust 0..1, body rates ignored."""
         M = self._M
         if M is None:
             return
@@ -215,7 +215,7 @@ class OffboardClient:
                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
         self.link.send_fields(M.MAVLink_set_attitude_target_message, (
             int(time_boot_ms) & 0xFFFFFFFF, self.cfg.target_system, self.cfg.target_component,
-            mask, tuple(float(c) for c in q), 0.0, 0.0, 0.0, float(thrust_norm)))
+            mask, tuple(float(c) for c in q_NB), 0.0, 0.0, 0.0, float(thrust_norm)))
 
     def send_debug_array(self, layout: wire.ArrayLayout, time_usec: int, values: dict[str, float]) -> None:
         """DEBUG_FLOAT_ARRAY packed by field name (``layout.pack``)."""

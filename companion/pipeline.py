@@ -418,9 +418,9 @@ class Companion:
                 log.info("dry run, not sent: t=%.3f s roll %.4f pitch %.4f yaw %.4f rad thrust %.3f N", t,
                          sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.thrust_n)
             return
-        q = attitude_quaternion(sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
+        q_NB = attitude_quaternion(sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
         thrust_norm = thrust_normalised(sp.thrust_n, self.sc.vehicle, c.thrust_mapping, c.hover_thrust)
-        self.client.send_attitude_target(frame.stamp_us // 1000, q, thrust_norm)
+        self.client.send_attitude_target(frame.stamp_us // 1000, q_NB, thrust_norm)
         self.summary.setpoints += 1
 
     def _send_signals(self, m: Measurement, cmd: Command, proc_ms: float) -> None:

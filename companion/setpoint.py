@@ -33,7 +33,7 @@ def _finite(value: float, name: str) -> float:
 
 
 def attitude_quaternion(roll_d: float, pitch_d: float, yaw_d: float) -> tuple[float, float, float, float]:
-    """Scalar-first unit quaternion (w, x, y, z), NED -> FRD, of the ZYX Euler angles [rad]."""
+    """Scalar-first unit quaternion q_NB (w, x, y, z; body FRD -> NED) of the ZYX Euler angles [rad]."""
     return quat_from_euler(_finite(roll_d, "roll_d"), _finite(pitch_d, "pitch_d"), _finite(yaw_d, "yaw_d"))
 
 

@@ -72,7 +72,7 @@ def euler_from_quat(q: tuple[float, float, float, float] | np.ndarray) -> tuple[
 
 
 def quat_to_matrix(q: tuple[float, float, float, float] | np.ndarray) -> np.ndarray:
-    """Rotation matrix (body -> NED) of a scalar-first unit quaternion, (3, 3)."""
+    """R_NB (body FRD -> NED) of a scalar-first unit quaternion q_NB, (3, 3)."""
     w, x, y, z = (float(v) for v in q)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

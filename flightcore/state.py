@@ -1,7 +1,8 @@
 """Value types exchanged between modules: vehicle, target and wind state.
 
 Frozen, slotted dataclasses with plain float tuples (cheap to build per step). Frames are
-in the field names' docs: NED inertial, FRD body, scalar-first quaternions.
+in the field names' docs: NED inertial, FRD body, scalar-first quaternions named by frame
+pair (``q_NB``: body FRD -> NED, docs/notation.md §Attitude).
 """
 
 from __future__ import annotations
@@ -17,14 +18,14 @@ class VehicleState:
     """Rigid-body state of the vehicle.
 
     t : simulation time [s]; pos : d, NED [m]; vel : d_dot, NED [m/s];
-    quat : attitude NED->FRD (w, x, y, z); euler : (roll, pitch, yaw) ZYX [rad];
+    q_NB : attitude, body FRD -> NED (w, x, y, z) (docs/notation.md §Attitude); euler : (roll, pitch, yaw) ZYX [rad];
     omega_B : body rates (p, q, r), FRD [rad/s].
     """
 
     t: float
     pos: Vec3
     vel: Vec3
-    quat: Quat
+    q_NB: Quat
     euler: Vec3
     omega_B: Vec3
 

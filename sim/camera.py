@@ -15,7 +15,7 @@ Pixel convention: pixel centres sit at integer coordinates (OpenCV's, also that 
 and of the ArUco corner output), so the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5] and the
 optical axis of a symmetric sensor is exactly cx = (W - 1)/2, cy = (H - 1)/2.
 
-Renderers (same interface, ``render(vehicle_pos, vehicle_quat, target) -> (H, W) uint8``):
+Renderers (same interface, ``render(vehicle_pos, q_NB, target) -> (H, W) uint8``):
 
 * :class:`FastRenderer` composes the pinhole homography of the board plane with the board
   texture's texel-to-metre map and calls ``cv2.warpPerspective`` once (bilinear, constant border
@@ -95,20 +95,20 @@ def mount_rotation(p: CameraParams) -> np.ndarray:
     return rotation_matrix(*p.mount_rpy)
 
 
-def camera_rotation(vehicle_quat, R_BC: np.ndarray) -> np.ndarray:
-    """R_NC = R_NB R_BC: camera -> NED, (3, 3). vehicle_quat is body -> NED, (w, x, y, z)."""
-    return quat_to_matrix(vehicle_quat) @ np.asarray(R_BC, dtype=float)
+def camera_rotation(q_NB, R_BC: np.ndarray) -> np.ndarray:
+    """R_NC = R_NB R_BC: camera -> NED, (3, 3). q_NB: body FRD -> NED, (w, x, y, z)."""
+    return quat_to_matrix(q_NB) @ np.asarray(R_BC, dtype=float)
 
 
-def project_points(points_ned: np.ndarray, vehicle_pos, vehicle_quat, R_BC: np.ndarray,
+def project_points(points_ned: np.ndarray, vehicle_pos, q_NB, R_BC: np.ndarray,
                    K: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
     """Pinhole projection of NED points (N, 3) [m] -> pixels (N, 2) (col, row) and depth Z_c (N,) [m].
 
-    vehicle_pos: d, NED [m]; vehicle_quat: body -> NED (w, x, y, z); R_BC: camera -> body.
+    vehicle_pos: d, NED [m]; q_NB: body FRD -> NED (w, x, y, z); R_BC: camera -> body.
     Points with Z_c <= NEAR_M get NaN pixels (they are behind or at the camera).
     """
     pts = np.asarray(points_ned, dtype=float).reshape(-1, 3)
-    R_NC = camera_rotation(vehicle_quat, R_BC)
+    R_NC = camera_rotation(q_NB, R_BC)
     pc = (pts - np.asarray(vehicle_pos, dtype=float)) @ R_NC  # rows: R_NC^T (P - d)
     z = pc[:, 2]
     px = np.full((pts.shape[0], 2), np.nan)
@@ -118,13 +118,13 @@ def project_points(points_ned: np.ndarray, vehicle_pos, vehicle_quat, R_BC: np.n
     return px, z
 
 
-def markers_in_view(vehicle_pos, vehicle_quat, target: TargetState, cam: CameraParams,
+def markers_in_view(vehicle_pos, q_NB, target: TargetState, cam: CameraParams,
                     tp: TargetParams) -> int:
     """Number of markers whose 4 corners all project inside the image (with Z_c > 0).
 
     Inside means within the pixel area [-0.5, W - 0.5] x [-0.5, H - 0.5].
     """
-    return MarkerVisibility(cam, tp).count(vehicle_pos, vehicle_quat, target)
+    return MarkerVisibility(cam, tp).count(vehicle_pos, q_NB, target)
 
 
 class MarkerVisibility:
@@ -139,10 +139,10 @@ class MarkerVisibility:
         self._R_BC = tuple(float(v) for v in self.R_BC.reshape(-1))
         self._corners_board = tuple((float(x), float(y)) for x, y in marker_corners_board(tp).reshape(-1, 2))
 
-    def count(self, vehicle_pos, vehicle_quat, target: TargetState) -> int:
+    def count(self, vehicle_pos, q_NB, target: TargetState) -> int:
         """Number of markers whose 4 corners all project inside the image (with Z_c > 0)."""
         K = self.K
-        g00, g01, g02, g10, g11, g12, g20, g21, g22 = homography_floats(vehicle_pos, vehicle_quat, self._R_BC,
+        g00, g01, g02, g10, g11, g12, g20, g21, g22 = homography_floats(vehicle_pos, q_NB, self._R_BC,
                                                                         K, target)
         lo, hi_c, hi_r = -0.5, K.width - 0.5, K.height - 0.5
         n = 0
@@ -161,17 +161,17 @@ class MarkerVisibility:
         return n
 
 
-def homography_floats(vehicle_pos, vehicle_quat, R_BC: tuple[float, ...], K: Intrinsics,
+def homography_floats(vehicle_pos, q_NB, R_BC: tuple[float, ...], K: Intrinsics,
                       target: TargetState) -> tuple[float, ...]:
     """:func:`board_plane_homography` as 9 plain floats, row-major; R_BC as 9 floats row-major.
 
     G = K [R_CN e_x(ψ_t), R_CN e_y(ψ_t), R_CN (p_t - d)] with R_CN = (R_NB R_BC)^T, e_x(ψ_t) =
     (cos ψ_t, sin ψ_t, 0) and e_y(ψ_t) = (-sin ψ_t, cos ψ_t, 0) the board axes in NED.
     """
-    w, x, y, z = (float(v) for v in vehicle_quat)
+    w, x, y, z = (float(v) for v in q_NB)
     n = w * w + x * x + y * y + z * z
     s2 = 2.0 / n
-    # R_NB (body -> NED), rows.
+    # R_NB (body FRD -> NED), rows.
     a00, a01, a02 = 1.0 - s2 * (y * y + z * z), s2 * (x * y - w * z), s2 * (x * z + w * y)
     a10, a11, a12 = s2 * (x * y + w * z), 1.0 - s2 * (x * x + z * z), s2 * (y * z - w * x)
     a20, a21, a22 = s2 * (x * z - w * y), s2 * (y * z + w * x), 1.0 - s2 * (x * x + y * y)
@@ -196,11 +196,11 @@ def homography_floats(vehicle_pos, vehicle_quat, R_BC: tuple[float, ...], K: Int
             m20, m21, m22)
 
 
-def board_plane_homography(vehicle_pos, vehicle_quat, R_BC: np.ndarray, K: Intrinsics,
+def board_plane_homography(vehicle_pos, q_NB, R_BC: np.ndarray, K: Intrinsics,
                            target: TargetState) -> np.ndarray:
     """Homography (3, 3) from board-frame plane coordinates (x, y, 1) [m] to pixels (col, row, 1)."""
     R = tuple(float(v) for v in np.asarray(R_BC, dtype=float).reshape(-1))
-    return np.array(homography_floats(vehicle_pos, vehicle_quat, R, K, target)).reshape(3, 3)
+    return np.array(homography_floats(vehicle_pos, q_NB, R, K, target)).reshape(3, 3)
 
 
 def texel_to_board(length: float, width: float, px_per_m: float) -> np.ndarray:
@@ -212,14 +212,14 @@ def texel_to_board(length: float, width: float, px_per_m: float) -> np.ndarray:
                      [0.0, 0.0, 1.0]])
 
 
-def _check_pose(vehicle_pos, vehicle_quat, target: TargetState) -> None:
+def _check_pose(vehicle_pos, q_NB, target: TargetState) -> None:
     """Reject a non-finite pose or a zero quaternion with a ValueError naming the value."""
-    vals = (*vehicle_pos, *vehicle_quat, *target.pos, target.yaw)
+    vals = (*vehicle_pos, *q_NB, *target.pos, target.yaw)
     if len(vals) != 11 or not all(math.isfinite(float(v)) for v in vals):
         raise ValueError(f"cannot render: non-finite or malformed pose (vehicle_pos={tuple(vehicle_pos)!r}, "
-                         f"vehicle_quat={tuple(vehicle_quat)!r}, target pos={target.pos!r}, yaw={target.yaw!r})")
-    if sum(float(v) * float(v) for v in vehicle_quat) < 1e-12:
-        raise ValueError(f"cannot render: vehicle_quat={tuple(vehicle_quat)!r} has zero norm")
+                         f"q_NB={tuple(q_NB)!r}, target pos={target.pos!r}, yaw={target.yaw!r})")
+    if sum(float(v) * float(v) for v in q_NB) < 1e-12:
+        raise ValueError(f"cannot render: q_NB={tuple(q_NB)!r} has zero norm")
 
 
 def _board_outline(length: float, width: float) -> np.ndarray:
@@ -284,13 +284,13 @@ class FastRenderer:
             self._levels[k] = (tex, texel_to_board(length, width, ppm), _board_outline(length, width))
         return self._levels[k]
 
-    def render(self, vehicle_pos, vehicle_quat, target: TargetState) -> np.ndarray:
-        """Render one mono8 frame (H, W) of the board seen from the vehicle pose (NED, body->NED quat)."""
+    def render(self, vehicle_pos, q_NB, target: TargetState) -> np.ndarray:
+        """Render one mono8 frame (H, W) of the board seen from the vehicle pose (NED, q_NB body FRD -> NED)."""
         import cv2
 
-        _check_pose(vehicle_pos, vehicle_quat, target)
+        _check_pose(vehicle_pos, q_NB, target)
         W, H = self.K.width, self.K.height
-        g = homography_floats(vehicle_pos, vehicle_quat, self._R_BC, self.K, target)
+        g = homography_floats(vehicle_pos, q_NB, self._R_BC, self.K, target)
         # Depth of the board outline corners picks the texture level and detects the horizon
         # (Z_c = third row of G applied to the corner, since the last row of K is (0, 0, 1)).
         z = [g[6] * bx + g[7] * by + g[8] for bx, by in self._outline0]
@@ -431,28 +431,28 @@ class PyBulletRenderer:
         P[3, 2] = -1.0
         return [float(v) for v in P.T.reshape(-1)]
 
-    def _view_matrix(self, vehicle_pos, vehicle_quat) -> list[float]:
+    def _view_matrix(self, vehicle_pos, q_NB) -> list[float]:
         """World (NED) -> eye matrix (column-major 16 floats): X_e = diag(1,-1,-1) R_NC^T (P - d)."""
-        R_NC = camera_rotation(vehicle_quat, self.R_BC)
+        R_NC = camera_rotation(q_NB, self.R_BC)
         R_EN = np.diag([1.0, -1.0, -1.0]) @ R_NC.T
         V = np.eye(4)
         V[:3, :3] = R_EN
         V[:3, 3] = -R_EN @ np.asarray(vehicle_pos, dtype=float)
         return [float(v) for v in V.T.reshape(-1)]
 
-    def render(self, vehicle_pos, vehicle_quat, target: TargetState) -> np.ndarray:
-        """Render one mono8 frame (H, W) of the board seen from the vehicle pose (NED, body->NED quat)."""
-        _check_pose(vehicle_pos, vehicle_quat, target)
+    def render(self, vehicle_pos, q_NB, target: TargetState) -> np.ndarray:
+        """Render one mono8 frame (H, W) of the board seen from the vehicle pose (NED, q_NB body FRD -> NED)."""
+        _check_pose(vehicle_pos, q_NB, target)
         p = self._p
         orn = p.getQuaternionFromEuler([0.0, 0.0, float(target.yaw)])  # PyBullet (x, y, z, w)
         p.resetBasePositionAndOrientation(self.body_id, [float(v) for v in target.pos], orn,
                                           physicsClientId=self.client_id)
         W, H = self.K.width, self.K.height
-        win = self._board_window(vehicle_pos, vehicle_quat, target) if self._window else None
+        win = self._board_window(vehicle_pos, q_NB, target) if self._window else None
         if win is not None and win[2] * win[3] == 0:  # the board is outside the image
             self.windowed_frames += 1
             return self._effects.apply(np.full((H, W), self._background, np.uint8))
-        view = self._view_matrix(vehicle_pos, vehicle_quat)
+        view = self._view_matrix(vehicle_pos, q_NB)
         c0, r0, w, h = (0, 0, W, H) if win is None else win
         n = min(1 + len(self._helpers), h)
         edges = [r0 + (h * i) // n for i in range(n + 1)]
@@ -485,10 +485,10 @@ class PyBulletRenderer:
         seg = np.asarray(seg).reshape(h, w)
         return np.where(seg == body, rgba[:, :, 0], np.uint8(self._background)).astype(np.uint8)
 
-    def _board_window(self, vehicle_pos, vehicle_quat, target: TargetState) -> tuple[int, int, int, int] | None:
+    def _board_window(self, vehicle_pos, q_NB, target: TargetState) -> tuple[int, int, int, int] | None:
         """(col0, row0, width, height) of the image window holding the projected board (+ margin),
         clipped to the image; None when the board reaches behind the camera (render it all)."""
-        G = board_plane_homography(vehicle_pos, vehicle_quat, self.R_BC, self.K, target)
+        G = board_plane_homography(vehicle_pos, q_NB, self.R_BC, self.K, target)
         pts = self._outline @ G.T
         z = pts[:, 2]
         if z.min() <= NEAR_M:

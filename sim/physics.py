@@ -16,7 +16,7 @@ wrench of the paper's model, Eq. (2)–(5), to one PyBullet body and reads the s
 
 Frames and conversions (docs/architecture.md §Frames and units): PyBullet world = NED, body axes =
 FRD, so PyBullet's base
-orientation *is* the attitude quaternion (body -> NED) in (x, y, z, w) order. The order swap
+orientation *is* the attitude quaternion q_NB (body FRD -> NED) in (x, y, z, w) order. The order swap
 happens only in :func:`quat_from_bullet` / :func:`quat_to_bullet`; PyBullet's world-frame
 angular velocity becomes body rates only in :func:`omega_body_from_world` (and back, for
 resets, in :func:`omega_world_from_body`). The ground is a collision-only plane z = 0 with
@@ -210,19 +210,19 @@ class RigidBodySim:
         self.set_state(initial.position, initial.velocity, q, (0.0, 0.0, 0.0))
         self._n = 0
 
-    def set_state(self, pos: Vec3, vel: Vec3, quat: Quat, omega_B: Vec3) -> None:
+    def set_state(self, pos: Vec3, vel: Vec3, q_NB: Quat, omega_B: Vec3) -> None:
         """Overwrite the kinematic state: d [m] and d' [m/s] in NED, q (w, x, y, z), ω_B [rad/s] FRD.
 
         The quaternion is normalised; the time counter is kept.
         """
         _check_finite("pos", pos)
         _check_finite("vel", vel)
-        _check_finite("quat", quat)
+        _check_finite("q_NB", q_NB)
         _check_finite("omega_B", omega_B)
-        n = math.sqrt(sum(float(v) * float(v) for v in quat))
+        n = math.sqrt(sum(float(v) * float(v) for v in q_NB))
         if n < 1e-9:
-            raise ValueError(f"quat = {tuple(quat)!r} has zero norm")
-        q = tuple(float(v) / n for v in quat)
+            raise ValueError(f"q_NB = {tuple(q_NB)!r} has zero norm")
+        q = tuple(float(v) / n for v in q_NB)
         cid = self.client_id
         p.resetBasePositionAndOrientation(self.body_id, list(pos), quat_to_bullet(q), physicsClientId=cid)
         p.resetBaseVelocity(self.body_id, list(vel), list(omega_world_from_body(q, omega_B)),
@@ -251,7 +251,7 @@ class RigidBodySim:
             vel, omega_w = self._velocity()
             self._state_cache = VehicleState(
                 t=self.t, pos=(float(pos[0]), float(pos[1]), float(pos[2])),
-                vel=(float(vel[0]), float(vel[1]), float(vel[2])), quat=q,
+                vel=(float(vel[0]), float(vel[1]), float(vel[2])), q_NB=q,
                 euler=euler_from_quat(q), omega_B=omega_body_from_world(q, omega_w))
         return self._state_cache
 
@@ -260,8 +260,8 @@ class RigidBodySim:
         vel = self._velocity()[0]
         return (float(vel[0]), float(vel[1]), float(vel[2]))
 
-    def quat(self) -> Quat:
-        """Attitude q (w, x, y, z) body -> NED now, without building the whole :meth:`state`."""
+    def q_NB(self) -> Quat:
+        """Attitude q_NB (w, x, y, z), body FRD -> NED, now, without building the whole :meth:`state`."""
         return self._pose()[1]
 
     def ground_contact(self) -> Contact | None:

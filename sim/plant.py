@@ -178,7 +178,7 @@ class Plant:
         self._last_contact = contact
         self.on_ground = contact is not None
         if not self.crashed:
-            tilt = tilt_of(self._sim.quat())
+            tilt = tilt_of(self._sim.q_NB())
             if tilt > v.crash_tilt:
                 self._crash(f"tilt {tilt:.2f} rad > crash_tilt {v.crash_tilt} rad at t = {self.t:.3f} s")
 
@@ -195,7 +195,7 @@ class Plant:
         if self._renderer is None:
             raise CameraError("this Plant was built with renderer='none'; it has no camera")
         s = self.state()
-        return self._renderer.render(s.pos, s.quat, self.target())
+        return self._renderer.render(s.pos, s.q_NB, self.target())
 
     def intrinsics(self):
         """Pinhole intrinsics of the scenario's camera (sim.camera.intrinsics)."""
@@ -210,7 +210,7 @@ class Plant:
             from sim.camera import MarkerVisibility
             self._visibility = MarkerVisibility(self.scenario.camera, self.scenario.target)
         s = self.state()
-        return self._visibility.count(s.pos, s.quat, self.target())
+        return self._visibility.count(s.pos, s.q_NB, self.target())
 
     # ---------------------------------------------------------------- lifetime
 

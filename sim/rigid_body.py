@@ -39,12 +39,12 @@ STATE_SIZE = 13
 Controls = tuple[float, tuple[float, float, float], tuple[float, float, float]]
 
 
-def state_vector(pos, vel, quat, omega_B) -> np.ndarray:
-    """Pack d [m], d' [m/s], q (w, x, y, z) and ω_B [rad/s] into a state vector, shape (13,)."""
+def state_vector(pos, vel, q_NB, omega_B) -> np.ndarray:
+    """Pack d [m], d' [m/s], q_NB (w, x, y, z; body FRD -> NED) and ω_B [rad/s] into a state vector, shape (13,)."""
     x = np.empty(STATE_SIZE)
     x[POS] = pos
     x[VEL] = vel
-    x[QUAT] = quat
+    x[QUAT] = q_NB
     x[OMEGA] = omega_B
     return x
 
@@ -60,7 +60,7 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def rotation_from_quat(q: np.ndarray) -> np.ndarray:
-    """R (body FRD -> NED) of a scalar-first quaternion, not assumed unit (normalised here), (3, 3)."""
+    """R_NB (body FRD -> NED) of a scalar-first quaternion q_NB, not assumed unit (normalised here), (3, 3)."""
     w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -83,14 +83,14 @@ def derivative(x: np.ndarray, thrust: float, torque_B, force_ned, vehicle: Vehic
     x = np.asarray(x, dtype=float)
     m, g = vehicle.mass, vehicle.gravity
     J = np.asarray(vehicle.inertia, dtype=float)
-    q = x[QUAT]
+    q_NB = x[QUAT]
     w = x[OMEGA]
-    R = rotation_from_quat(q)
+    R_NB = rotation_from_quat(q_NB)
     e3 = np.array([0.0, 0.0, 1.0])
     dx = np.empty(STATE_SIZE)
     dx[POS] = x[VEL]                                                   # Eq. (1), inertial velocity
-    dx[VEL] = (-thrust * (R @ e3) + m * g * e3 + np.asarray(force_ned, float)) / m  # Eq. (2)-(3), inertial form
-    dx[QUAT] = 0.5 * quat_multiply(q, np.array([0.0, w[0], w[1], w[2]]))  # Eq. (4), quaternion form
+    dx[VEL] = (-thrust * (R_NB @ e3) + m * g * e3 + np.asarray(force_ned, float)) / m  # Eq. (2)-(3), inertial form
+    dx[QUAT] = 0.5 * quat_multiply(q_NB, np.array([0.0, w[0], w[1], w[2]]))  # Eq. (4), quaternion form
     dx[OMEGA] = (np.asarray(torque_B, float) - np.cross(w, J * w)) / J     # Eq. (5)
     return dx
 

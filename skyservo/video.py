@@ -57,12 +57,12 @@ POI_RADIUS_PX = 5
 @dataclass(frozen=True)
 class FramePose:
     """The truth at one camera tick: t [s sim], wall [s, record time], vehicle NED pose
-    (pos [m], quat body->NED (w, x, y, z)) and target (TargetState), index into the truth table."""
+    (pos [m], q_NB body FRD -> NED (w, x, y, z)) and target (TargetState), index into the truth table."""
 
     t: float
     wall: float
     vehicle_pos: tuple[float, float, float]
-    vehicle_quat: tuple[float, float, float, float]
+    q_NB: tuple[float, float, float, float]
     target: TargetState
     index: int
 
@@ -113,7 +113,7 @@ def overlay_geometry(detection, pose: FramePose, K, R_BC: np.ndarray, marker_siz
     """The overlay of one frame from its detection and truth pose (pure)."""
     from sim.camera import camera_rotation
 
-    R_NC = camera_rotation(pose.vehicle_quat, R_BC)
+    R_NC = camera_rotation(pose.q_NB, R_BC)
     d = R_NC.T @ np.array([0.0, 0.0, 1.0])          # the nadir ray in camera coordinates
     desired = None
     if d[2] > 1e-6:
@@ -301,7 +301,7 @@ def make_video(series, scenario: Scenario, out: Path, fps: float | None = None, 
     t0 = time.perf_counter()
     try:
         for n, pose in enumerate(poses):
-            img = rend.render(pose.vehicle_pos, pose.vehicle_quat, pose.target)
+            img = rend.render(pose.vehicle_pos, pose.q_NB, pose.target)
             d = det.detect_tracked(img, prev)
             prev = d
             ov = overlay_geometry(d, pose, K, R_BC, tp.marker_size, scenario.outer.z_d, len(tp.marker_ids))

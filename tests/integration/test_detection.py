@@ -155,7 +155,7 @@ def test_small_markers_are_found() -> None:
     for k in range(n):
         tgt = target_state(0.37 * k, TP)
         pos = (tgt.pos[0] + rng.uniform(-0.2, 0.2), tgt.pos[1] + rng.uniform(-0.2, 0.2), -5.0)
-        quat = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), rng.uniform(-3.0, 3.0))
-        all_four += det.detect(renderer.render(pos, quat, tgt)).count == 4
+        q_NB = quat_from_euler(*rng.uniform(-0.05, 0.05, 2), rng.uniform(-3.0, 3.0))
+        all_four += det.detect(renderer.render(pos, q_NB, tgt)).count == 4
     # Measured 60/60 (OpenCV's default 4 px per cell for the bit read-out: 49/60).
     assert all_four >= 59

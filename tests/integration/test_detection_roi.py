@@ -86,9 +86,9 @@ def _track(heights: np.ndarray) -> list[np.ndarray]:
         t = 0.02 * k
         tgt = target_state(5.0 + t, TP)
         pos = (tgt.pos[0] + 0.2 * math.sin(3 * t), tgt.pos[1] - 0.15 * math.cos(2 * t), -float(z))
-        quat = quat_from_euler(math.radians(3 * math.sin(5 * t)), math.radians(-2.0 + 2 * math.cos(4 * t)),
+        q_NB = quat_from_euler(math.radians(3 * math.sin(5 * t)), math.radians(-2.0 + 2 * math.cos(4 * t)),
                                0.6 + 1.5 * t)
-        out.append(r.render(pos, quat, tgt))
+        out.append(r.render(pos, q_NB, tgt))
     return out
 
 

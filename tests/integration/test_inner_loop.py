@@ -41,7 +41,7 @@ def fly(initial: InitialState, target_fn, duration: float, inner=SC.inner, omega
     try:
         if omega0 is not None:
             st = sim.state()
-            sim.set_state(st.pos, st.vel, st.quat, omega0)
+            sim.set_state(st.pos, st.vel, st.q_NB, omega0)
         ctrl = initial_controller_state(inner, sim.state())
         hist = []
         for _ in range(int(round(duration / DT_INNER))):
@@ -175,7 +175,7 @@ def test_quaternion_of_the_state_is_consistent_with_its_euler_angles() -> None:
                   lambda st: AttitudeTarget(0.0, 0.0, 1.0, HOVER), 0.5)
     for st, _ in hist[::10]:
         q = quat_from_euler(*st.euler)
-        assert abs(sum(a * b for a, b in zip(q, st.quat))) == pytest.approx(1.0, abs=1e-9)
+        assert abs(sum(a * b for a, b in zip(q, st.q_NB))) == pytest.approx(1.0, abs=1e-9)
 
 
 def _fly_with_drag(force_ned, ki, duration):

@@ -41,7 +41,7 @@ def random_quat(rng) -> tuple[float, float, float, float]:
 
 def angular_momentum(sim: RigidBodySim) -> np.ndarray:
     s = sim.state()
-    return quat_to_matrix(s.quat) @ (J * np.array(s.omega_B))
+    return quat_to_matrix(s.q_NB) @ (J * np.array(s.omega_B))
 
 
 # -------------------------------------------------------------------------- boundary conversions
@@ -52,7 +52,7 @@ def test_quaternion_conversion_round_trips_and_matches_bullet_matrix(rng):
         q = random_quat(rng)
         assert quat_from_bullet(quat_to_bullet(q)) == pytest.approx(q, abs=0.0)
         # Same rotation on both sides of the boundary: Bullet's matrix of the converted
-        # quaternion is our body -> NED matrix.
+        # quaternion is our R_NB (body FRD -> NED).
         R_bullet = np.array(p.getMatrixFromQuaternion(quat_to_bullet(q))).reshape(3, 3)
         assert R_bullet == pytest.approx(quat_to_matrix(q), abs=1e-12)
 
@@ -73,8 +73,8 @@ def test_state_reads_back_what_was_set(rng):
             w = tuple(rng.uniform(-2.0, 2.0, 3))
             sim.set_state((1.0, -2.0, -3.0), (0.3, 0.2, -0.1), q, w)
             s = sim.state()
-            sign = 1.0 if s.quat[0] * q[0] >= 0 else -1.0
-            assert np.array(s.quat) == pytest.approx(sign * np.array(q), abs=1e-12)
+            sign = 1.0 if s.q_NB[0] * q[0] >= 0 else -1.0
+            assert np.array(s.q_NB) == pytest.approx(sign * np.array(q), abs=1e-12)
             assert s.omega_B == pytest.approx(w, abs=1e-12)
             assert s.pos == pytest.approx((1.0, -2.0, -3.0), abs=1e-12)
             assert s.vel == pytest.approx((0.3, 0.2, -0.1), abs=1e-12)
@@ -192,7 +192,7 @@ def _max_errors(substeps: int, ref: np.ndarray, x0: np.ndarray, n: int) -> np.nd
         for k in range(n):
             sim.step(*_history(k))
             s, r = sim.state(), ref[k + 1]
-            dq = quat_multiply(r[QUAT] * np.array([1.0, -1.0, -1.0, -1.0]), np.array(s.quat))
+            dq = quat_multiply(r[QUAT] * np.array([1.0, -1.0, -1.0, -1.0]), np.array(s.q_NB))
             err = np.maximum(err, [np.max(np.abs(np.array(s.pos) - r[POS])),
                                    np.max(np.abs(np.array(s.vel) - r[VEL])),
                                    2.0 * math.asin(min(1.0, float(np.linalg.norm(dq[1:])))),

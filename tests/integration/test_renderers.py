@@ -63,15 +63,15 @@ def _pose(name: str, target=TGT):
     return pos, quat_from_euler(*rpy)
 
 
-def _analytic(pos, quat, cam=CAM, tp=TP, target=TGT) -> np.ndarray:
-    px, z = project_points(marker_corners_world(target, tp).reshape(-1, 3), pos, quat,
+def _analytic(pos, q_NB, cam=CAM, tp=TP, target=TGT) -> np.ndarray:
+    px, z = project_points(marker_corners_world(target, tp).reshape(-1, 3), pos, q_NB,
                            mount_rotation(cam), intrinsics(cam))
     assert (z > 0).all()
     return px.reshape(4, 4, 2)
 
 
-def _detected(renderer, detector, pos, quat, target=TGT) -> np.ndarray:
-    det = detector.detect(renderer.render(pos, quat, target))
+def _detected(renderer, detector, pos, q_NB, target=TGT) -> np.ndarray:
+    det = detector.detect(renderer.render(pos, q_NB, target))
     assert det.ids == TP.marker_ids, f"found only {det.ids}"
     return det.corners_px
 
@@ -87,8 +87,8 @@ LIMIT_PX = {"fast": 1.0, "pybullet": 2.0}
 @pytest.mark.parametrize("kind", ["fast", "pybullet"])
 @pytest.mark.parametrize("name", list(POSES))
 def test_detected_corners_match_the_pinhole_projection(renderers, detector, kind, name) -> None:
-    pos, quat = _pose(name)
-    err = np.abs(_detected(renderers[kind], detector, pos, quat) - _analytic(pos, quat))
+    pos, q_NB = _pose(name)
+    err = np.abs(_detected(renderers[kind], detector, pos, q_NB) - _analytic(pos, q_NB))
     assert err.max() < LIMIT_PX[kind], f"{kind} {name}: max corner error {err.max():.3f} px"
 
 
@@ -102,8 +102,8 @@ def test_no_systematic_pixel_offset(renderers, detector, kind) -> None:
     for _ in range(12):
         rel = (rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), -rng.uniform(2.5, 4.0))
         pos = tuple(t + r for t, r in zip(TGT.pos, rel))
-        quat = quat_from_euler(*rng.uniform(-0.06, 0.06, 2), rng.uniform(-math.pi, math.pi))
-        errs.append(_detected(renderers[kind], detector, pos, quat) - _analytic(pos, quat))
+        q_NB = quat_from_euler(*rng.uniform(-0.06, 0.06, 2), rng.uniform(-math.pi, math.pi))
+        errs.append(_detected(renderers[kind], detector, pos, q_NB) - _analytic(pos, q_NB))
     mean = np.concatenate(errs).reshape(-1, 2).mean(axis=0)
     # Measured mean (col, row): fast (-0.001, +0.002) px, pybullet (+0.006, +0.017) px
     # (uncompensated TinyRenderer: (+0.50, -0.50) px).
@@ -112,9 +112,9 @@ def test_no_systematic_pixel_offset(renderers, detector, kind) -> None:
 
 @pytest.mark.parametrize("name", list(POSES))
 def test_renderers_agree_with_each_other(renderers, detector, name) -> None:
-    pos, quat = _pose(name)
-    a = _detected(renderers["fast"], detector, pos, quat)
-    b = _detected(renderers["pybullet"], detector, pos, quat)
+    pos, q_NB = _pose(name)
+    a = _detected(renderers["fast"], detector, pos, q_NB)
+    b = _detected(renderers["pybullet"], detector, pos, q_NB)
     # Limit (docs/architecture.md §Design numbers): < 1.5 px at 640x480.
     # Measured max 0.45 / 0.52 / 0.50 / 0.83 px (pose order above).
     assert np.abs(a - b).max() < 1.5
@@ -148,14 +148,14 @@ def test_small_image_with_larger_markers(detector) -> None:
     corners within the limits."""
     cam = dataclasses.replace(CAM, resolution=(320, 240))
     tp = dataclasses.replace(TP, marker_size=0.20)
-    pos, quat = _pose("tilted_yawed_2.5m")
-    ref = _analytic(pos, quat, cam, tp)
+    pos, q_NB = _pose("tilted_yawed_2.5m")
+    ref = _analytic(pos, q_NB, cam, tp)
     fast = FastRenderer(cam, tp)
     cid = pb.connect(pb.DIRECT)  # own scene: a second board in the shared one would overlap
     pyb = PyBulletRenderer(cid, cam, tp)
     try:
         for r, limit in ((fast, 1.0), (pyb, 2.0)):
-            det = detector.detect(r.render(pos, quat, TGT))
+            det = detector.detect(r.render(pos, q_NB, TGT))
             assert det.ids == tp.marker_ids
             # Measured max 0.31 (fast), 0.56 (pybullet) px.
             assert np.abs(det.corners_px - ref).max() < limit
@@ -166,12 +166,12 @@ def test_small_image_with_larger_markers(detector) -> None:
 
 def test_noise_and_blur_keep_corners(detector) -> None:
     cam = dataclasses.replace(CAM, noise_std=3.0, blur_px=0.8, noise_seed=5)
-    pos, quat = _pose("tilted_yawed_2.5m")
+    pos, q_NB = _pose("tilted_yawed_2.5m")
     r = FastRenderer(cam, TP)
     for _ in range(3):  # three different noise draws
-        corners = _detected(r, detector, pos, quat)
+        corners = _detected(r, detector, pos, q_NB)
         # Measured max 0.27, 0.28, 0.29 px (noise-free: 0.33 px).
-        assert np.abs(corners - _analytic(pos, quat)).max() < 1.0
+        assert np.abs(corners - _analytic(pos, q_NB)).max() < 1.0
 
 
 def test_pybullet_board_is_visual_only_and_follows_the_target(client, renderers) -> None:
@@ -197,13 +197,13 @@ def test_pybullet_background_is_uniform(renderers) -> None:
 def test_rotated_camera_mount(detector) -> None:
     """A camera mounted yawed 90 deg and tilted (R_BC != I): both renderers follow R_BC."""
     cam = dataclasses.replace(CAM, mount_rpy=(0.03, -0.02, math.pi / 2))
-    pos, quat = _pose("tilted_yawed_2.5m")
-    ref = _analytic(pos, quat, cam)
+    pos, q_NB = _pose("tilted_yawed_2.5m")
+    ref = _analytic(pos, q_NB, cam)
     cid = pb.connect(pb.DIRECT)
     pyb = PyBulletRenderer(cid, cam, TP)
     try:
         for r, limit in ((FastRenderer(cam, TP), 1.0), (pyb, 2.0)):
-            corners = _detected(r, detector, pos, quat)
+            corners = _detected(r, detector, pos, q_NB)
             # Measured max 0.33 (fast), 0.76 (pybullet) px.
             assert np.abs(corners - ref).max() < limit
     finally:

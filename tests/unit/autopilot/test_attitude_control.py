@@ -20,7 +20,7 @@ HOVER = 2.0 * 9.81
 
 
 def _state(euler=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0)) -> VehicleState:
-    return VehicleState(t=0.0, pos=(0.0, 0.0, -4.0), vel=(0.0, 0.0, 0.0), quat=quat_from_euler(*euler),
+    return VehicleState(t=0.0, pos=(0.0, 0.0, -4.0), vel=(0.0, 0.0, 0.0), q_NB=quat_from_euler(*euler),
                         euler=tuple(euler), omega_B=tuple(omega))
 
 

@@ -12,7 +12,7 @@ from flightcore.config import load_scenario
 from flightcore.frames import quat_from_euler
 from flightcore.state import VehicleState
 
-STATE = VehicleState(t=0.0, pos=(0.1, 0.0, -4.0), vel=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0),
+STATE = VehicleState(t=0.0, pos=(0.1, 0.0, -4.0), vel=(0.0, 0.0, 0.0), q_NB=(1.0, 0.0, 0.0, 0.0),
                      euler=(0.0, 0.0, 0.0), omega_B=(0.0, 0.0, 0.0))
 
 
@@ -61,7 +61,7 @@ def test_thrust_semantics_per_personality(paper):
     assert _offboard_thrust(climb, "ardupilot", 0.5) == pytest.approx(hover)       # 0.5 = hold altitude
     up = _offboard_thrust(climb, "ardupilot", 1.0)                                 # climb at 2.5 m/s
     assert up == pytest.approx(min(2.0 * (9.81 + 1.5 * 2.5), 30.0))
-    sinking = VehicleState(0.0, STATE.pos, (0.0, 0.0, 0.4), STATE.quat, STATE.euler, STATE.omega_B)
+    sinking = VehicleState(0.0, STATE.pos, (0.0, 0.0, 0.4), STATE.q_NB, STATE.euler, STATE.omega_B)
     assert _offboard_thrust(climb, "ardupilot", 0.5, sinking) == pytest.approx(2.0 * (9.81 + 1.5 * 0.4))
 
 

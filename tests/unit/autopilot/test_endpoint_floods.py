@@ -23,7 +23,7 @@ from autopilot.ratelimit import Bucket, KindLimiter, take  # noqa: E402
 from flightcore.mavlink.framing import iter_frames  # noqa: E402
 from flightcore.state import VehicleState  # noqa: E402
 
-STATE = VehicleState(t=0.0, pos=(0.0, 0.0, -4.0), vel=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0),
+STATE = VehicleState(t=0.0, pos=(0.0, 0.0, -4.0), vel=(0.0, 0.0, 0.0), q_NB=(1.0, 0.0, 0.0, 0.0),
                      euler=(0.0, 0.0, 0.0), omega_B=(0.0, 0.0, 0.0))
 
 

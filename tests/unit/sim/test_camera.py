@@ -99,16 +99,16 @@ def test_visibility_and_homography_agree_with_the_point_projection() -> None:
         K, R_BC = intrinsics(cam), mount_rotation(cam)
         tgt = target_state(float(rng.uniform(0, 60)), tp)
         pos = (tgt.pos[0] + rng.uniform(-2.5, 2.5), tgt.pos[1] + rng.uniform(-2.5, 2.5), -rng.uniform(1.0, 6.0))
-        quat = quat_from_euler(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi))
+        q_NB = quat_from_euler(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-math.pi, math.pi))
         corners = board_to_world(marker_corners_board(tp).reshape(-1, 2), tgt)
-        px, z = project_points(corners, pos, quat, R_BC, K)
+        px, z = project_points(corners, pos, q_NB, R_BC, K)
         with np.errstate(invalid="ignore"):
             inside = ((z > 1e-3) & (px[:, 0] >= -0.5) & (px[:, 0] <= K.width - 0.5)
                       & (px[:, 1] >= -0.5) & (px[:, 1] <= K.height - 0.5))
         expected = int(inside.reshape(4, 4).all(axis=1).sum())
-        assert MarkerVisibility(cam, tp).count(pos, quat, tgt) == expected
+        assert MarkerVisibility(cam, tp).count(pos, q_NB, tgt) == expected
         counts.add(expected)
-        G = board_plane_homography(pos, quat, R_BC, K, tgt)
+        G = board_plane_homography(pos, q_NB, R_BC, K, tgt)
         h = np.column_stack((marker_corners_board(tp).reshape(-1, 2), np.ones(16))) @ G.T
         np.testing.assert_allclose(h[:, 2], z, rtol=1e-12, atol=1e-12)
         ok = z > 1e-3
@@ -116,10 +116,10 @@ def test_visibility_and_homography_agree_with_the_point_projection() -> None:
     assert counts == {0, 1, 2, 3, 4}   # every partial-view case was exercised
 
 
-def _raycast_board_mask(cam: CameraParams, tp: TargetParams, pos, quat, target) -> np.ndarray:
+def _raycast_board_mask(cam: CameraParams, tp: TargetParams, pos, q_NB, target) -> np.ndarray:
     """Pixels whose ray meets the board rectangle in front of the camera (brute force)."""
     K = intrinsics(cam)
-    G = board_plane_homography(pos, quat, mount_rotation(cam), K, target)
+    G = board_plane_homography(pos, q_NB, mount_rotation(cam), K, target)
     cols, rows = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
     q = np.linalg.solve(G, np.stack([cols.ravel(), rows.ravel(), np.ones(cols.size)]))
     x, y, w = q
