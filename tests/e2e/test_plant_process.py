@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from autopilot.harness import tlog_messages
+from harness import tlog_messages
 from skyservo.run import free_port
 
 pytestmark = pytest.mark.e2e

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.harness import tlog_messages
+from harness import tlog_messages
 from flightcore.config import dump_scenario, load_scenario, with_seed
 
 pytestmark = pytest.mark.e2e

@@ -1,6 +1,6 @@
 """The plant's MAVLink endpoint against pymavlink clients on real loopback UDP.
 
-Plant in a thread (autopilot.harness.PlantThread) with PyBullet physics and no camera;
+Plant in a thread (tests/support/harness.py PlantThread) with PyBullet physics and no camera;
 clients are a companion (1/191) and a GCS (255/190), each on a free port.
 """
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from autopilot.harness import recv as harness_recv
-from autopilot.harness import PlantThread, echo_companion, send_setpoint
+from harness import recv as harness_recv
+from harness import PlantThread, echo_companion, send_setpoint
 from flightcore.config import load_scenario
 from flightcore.frames import euler_from_quat, quat_from_euler
 

@@ -16,8 +16,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from autopilot.harness import recv as harness_recv
-from autopilot.harness import PlantThread
+from harness import recv as harness_recv
+from harness import PlantThread
 from flightcore.config import load_scenario
 
 pytestmark = pytest.mark.integration

@@ -14,8 +14,8 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from autopilot.harness import recv as harness_recv
-from autopilot.harness import PlantThread
+from harness import recv as harness_recv
+from harness import PlantThread
 from flightcore.config import load_scenario
 
 pytestmark = pytest.mark.integration

@@ -14,8 +14,8 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from autopilot.harness import recv as harness_recv
-from autopilot.harness import PlantThread, echo_companion, send_setpoint
+from harness import recv as harness_recv
+from harness import PlantThread, echo_companion, send_setpoint
 from flightcore.config import load_scenario
 from flightcore.frames import euler_from_quat, quat_from_euler
 

@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from autopilot.harness import PlantThread
+from harness import PlantThread
 from companion.engage import VehicleMode
 from companion.offboard import LinkConfig, OffboardClient
 from flightcore import wire

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 from pymavlink import mavutil
 
-from autopilot.harness import recv as harness_recv
-from autopilot.harness import PlantThread, send_setpoint
+from harness import recv as harness_recv
+from harness import PlantThread, send_setpoint
 from flightcore.mavlink.signing import load_signing_key
 from flightcore.config import load_scenario
 from flightcore.frames import quat_from_euler

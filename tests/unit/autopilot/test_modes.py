@@ -57,18 +57,33 @@ def test_decode_round_trips_every_mode(pers) -> None:
 
 
 def test_decode_do_set_mode_as_clients_send_it() -> None:
-    """DO_SET_MODE params through the layer's decoding (what the endpoint does), then the emulator's table."""
-    from flightcore.mavlink.modes import custom_mode_from_command
+    """DO_SET_MODE params through the endpoint's own handler (Services._cmd_set_mode, the production
+    path), into the emulator's table as VehicleCore.command_mode decodes them."""
+    import types
+
+    from autopilot.services import Services
+    from autopilot.vehicle_interface import Counters
 
     def do_set_mode(pers, p1, p2, p3):
-        return pers.decode_mode(int(p1), custom_mode_from_command(pers.name, p2, p3))
+        seen = []
+
+        def command_mode(base_mode, custom_mode):
+            seen.append(pers.decode_mode(base_mode, custom_mode))
+            return ACCEPTED, ""
+
+        out = types.SimpleNamespace(personality=pers.name, counters=Counters(),
+                                    handler=types.SimpleNamespace(command_mode=command_mode))
+        result, _ = Services(out)._cmd_set_mode((float(p1), float(p2), float(p3), 0.0, 0.0, 0.0, 0.0), None)
+        assert (result == DENIED) == (not seen)
+        return seen[0] if seen else None
 
     # MAVSDK -> PX4 offboard.start(): 176 p1=129 p2=6 p3=0; stop(): p2=4 p3=3; pymavlink p1=29.
     assert do_set_mode(PX4, 129, 6, 0) == "OFFBOARD"
     assert do_set_mode(PX4, 29, 6, 0) == "OFFBOARD"
     assert do_set_mode(PX4, 129, 4, 3) == "HOLD"
     assert do_set_mode(PX4, 129, 4, 6) == "LAND"
-    assert do_set_mode(PX4, 128, 6, 0) is None
+    assert do_set_mode(PX4, 128, 6, 0) is None           # no CUSTOM_MODE flag: denied before decoding
+    assert do_set_mode(PX4, 1, float("nan"), 0) is None  # non-finite: denied and counted
     assert do_set_mode(APM, 1, 20, 0) == "GUIDED_NOGPS"
     assert do_set_mode(APM, 1, 17, 0) == "BRAKE"
     assert do_set_mode(APM, 1, 4, 0) == "GUIDED"

@@ -1,6 +1,7 @@
 """Run the plant in a background thread with pymavlink clients on free loopback ports.
 
-For integration tests and benchmarks: ``with PlantThread(scenario, ...) as h:`` gives
+Test scaffolding (on the tests' path via pyproject's pytest ``pythonpath``; product code never
+imports it): ``with PlantThread(scenario, ...) as h:`` gives
 ``h.companion`` and ``h.gcs`` (pymavlink connections listening on 127.0.0.1, the plant sends to
 them with ``udpout:``), ``h.loop`` (the running :class:`skyservo.plant.PlantLoop`, for its
 counters) and, after the block, ``h.result``. The plant stops at the scenario duration, when
@@ -112,7 +113,7 @@ class PlantThread:
 def send_setpoint(conn, time_boot_ms: int, q, thrust: float, type_mask: int = 7,
                   target_system: int = wire.VEHICLE_SYSID, target_component: int = wire.AUTOPILOT_COMPID,
                   yaw_rate: float = 0.0) -> None:
-    """One SET_ATTITUDE_TARGET as the companion sends it (q NED->FRD (w,x,y,z), thrust 0..1)."""
+    """One SET_ATTITUDE_TARGET as the companion sends it (q_NB (w,x,y,z), body FRD -> NED, thrust 0..1)."""
     conn.mav.set_attitude_target_send(int(time_boot_ms), target_system, target_component, type_mask,
                                       [float(v) for v in q], 0.0, 0.0, yaw_rate, float(thrust))
 
