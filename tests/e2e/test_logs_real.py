@@ -29,7 +29,7 @@ import pytest
 
 from flightcore import wire
 from skyservo import inspect as insp
-from skyservo import report
+from skyservo import figures, report
 from skyservo.series import extract_series
 from skyservo.tlog import read_tlog
 
@@ -190,7 +190,7 @@ def test_report_writes_every_figure_from_the_logs(flown, dumps, tmp_path):
     assert "not drawn" not in html and "<th>run</th>" in html and "<th>companion</th>" in html
     # a figure's data is the log's, as pymavlink decodes it (independent of our reader)
     series = extract_series(read_tlog(flown / "flight.tlog"))
-    fig, skipped = report.fig_gains([report.RunData("run", series)])
+    fig, skipped = figures.fig_gains([report.RunData("run", series)])
     assert skipped == []
     line = next(ln for ax in fig.axes for ln in ax.get_lines() if ln.get_gid() == "run:k_x")
     x, y = (np.asarray(v, float) for v in line.get_data())

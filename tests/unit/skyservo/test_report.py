@@ -10,7 +10,7 @@ import re
 import numpy as np
 import pytest
 
-from skyservo import report
+from skyservo import figures, report
 from skyservo.metrics import compute_metrics, resolve_windows
 from skyservo.series import extract_series
 from skyservo.tlog import read_tlog
@@ -62,7 +62,7 @@ def _wind_spans(fig):
 
 def test_fig3_drag_plots_truth_drag(sitl):
     run, t, truth, _, _ = sitl
-    fig, skipped = report.fig_drag([run])
+    fig, skipped = figures.fig_drag([run])
     assert skipped == []
     for col in ("drag_n", "drag_e", "drag_d"):
         x, y = _xy(fig, f"sitl:{col}")
@@ -74,7 +74,7 @@ def test_fig3_drag_plots_truth_drag(sitl):
 
 def test_fig4a_path_is_vehicle_and_target_in_3d(sitl):
     run, _, truth, _, _ = sitl
-    fig, _ = report.fig_path3d([run])
+    fig, _ = figures.fig_path3d([run])
     xs, ys, zs = _line(fig, "sitl:vehicle").get_data_3d()
     np.testing.assert_allclose(xs, truth["pos_n"], **F32)
     np.testing.assert_allclose(ys, truth["pos_e"], **F32)
@@ -87,7 +87,7 @@ def test_fig4a_path_is_vehicle_and_target_in_3d(sitl):
 
 def test_fig4b_poi_tracks_with_start_and_end(sitl):
     run, _, _, _, ibvs = sitl
-    fig, skipped = report.fig_poi([run])
+    fig, skipped = figures.fig_poi([run])
     assert skipped == []
     for p in range(1, 5):
         n, u = _xy(fig, f"sitl:poi{p}")                 # as the image is seen: n across, u up; in mm
@@ -106,7 +106,7 @@ def test_fig4b_poi_tracks_with_start_and_end(sitl):
 
 def test_fig4c_positions_with_target(sitl):
     run, t, truth, _, _ = sitl
-    fig, _ = report.fig_positions([run])
+    fig, _ = figures.fig_positions([run])
     for axis in "ned":
         x, y = _xy(fig, f"sitl:vehicle_{axis}")
         np.testing.assert_allclose(x, t, atol=1e-9)
@@ -118,13 +118,13 @@ def test_fig4c_positions_with_target(sitl):
 
 def test_fig4d_errors_and_4e_gains_from_the_companion(sitl):
     run, _, _, tb, ibvs = sitl
-    fig, _ = report.fig_errors([run])
+    fig, _ = figures.fig_errors([run])
     for col in ("e_x", "e_y", "e_z", "e_psi"):
         x, y = _xy(fig, f"sitl:{col}")
         np.testing.assert_allclose(x, tb, atol=1e-9)
         np.testing.assert_allclose(y, ibvs[col], **F32)
     _assert_units(fig)
-    fig, _ = report.fig_gains([run])
+    fig, _ = figures.fig_gains([run])
     for col in ("k_x", "k_y", "k_z", "k_psi"):
         _, y = _xy(fig, f"sitl:{col}")
         np.testing.assert_allclose(y, ibvs[col], **F32)
@@ -133,7 +133,7 @@ def test_fig4d_errors_and_4e_gains_from_the_companion(sitl):
 
 def test_fig5a_torques(sitl):
     run, _, truth, _, _ = sitl
-    fig, _ = report.fig_torques([run])
+    fig, _ = figures.fig_torques([run])
     for col in ("torque_x", "torque_y", "torque_z"):
         _, y = _xy(fig, f"sitl:{col}")
         np.testing.assert_allclose(y, truth[col], **F32)
@@ -142,7 +142,7 @@ def test_fig5a_torques(sitl):
 
 def test_fig5b_roll_pitch_desired_and_actual(sitl):
     run, _, truth, _, _ = sitl
-    fig, _ = report.fig_roll_pitch([run])
+    fig, _ = figures.fig_roll_pitch([run])
     for col in ("roll", "pitch", "roll_d", "pitch_d"):
         _, y = _xy(fig, f"sitl:{col}")
         np.testing.assert_allclose(y, truth[col], **F32)
@@ -152,12 +152,12 @@ def test_fig5b_roll_pitch_desired_and_actual(sitl):
 
 def test_fig5c_thrust_and_5d_yaw(sitl):
     run, _, truth, _, _ = sitl
-    fig, _ = report.fig_thrust([run])
+    fig, _ = figures.fig_thrust([run])
     _, y = _xy(fig, "sitl:thrust")
     np.testing.assert_allclose(y, truth["thrust"], **F32)
     assert y.max() == pytest.approx(29.5)                 # not the companion's 100 N claim
     _assert_units(fig)
-    fig, _ = report.fig_yaw([run])
+    fig, _ = figures.fig_yaw([run])
     _, yaw = _xy(fig, "sitl:yaw")
     _, tyaw = _xy(fig, "sitl:target_yaw")
     _, err = _xy(fig, "sitl:yaw_err")
@@ -187,7 +187,7 @@ def _yaw_run(t, yaw, target_yaw, wind=(20.0, 60.0)):
 def test_fig5d_yaw_error_wrap_is_not_drawn_as_a_line():
     """A target yaw ramp at 0.5 rad/s against a still vehicle: the error wraps at t = 2 pi k + pi."""
     t = np.arange(0.0, 20.0, 0.02)
-    fig, _ = report.fig_yaw([_yaw_run(t, np.zeros_like(t), _wrap(0.5 * t))])
+    fig, _ = figures.fig_yaw([_yaw_run(t, np.zeros_like(t), _wrap(0.5 * t))])
     x, tyaw = _xy(fig, "ramp:target_yaw")
     np.testing.assert_allclose(tyaw, 0.5 * t, atol=1e-9)                    # unwrapped ramp
     x, err = _xy(fig, "ramp:yaw_err")
@@ -202,25 +202,25 @@ def test_fig5d_yaw_error_wrap_is_not_drawn_as_a_line():
 
 def test_wind_shading_is_clipped_to_the_data():
     t = np.arange(0.0, 30.0, 0.02)
-    fig, _ = report.fig_yaw([_yaw_run(t, np.zeros_like(t), 0.01 * t)])
+    fig, _ = figures.fig_yaw([_yaw_run(t, np.zeros_like(t), 0.01 * t)])
     [patch] = [p for p in fig.axes[0].patches if (p.get_gid() or "").startswith("wind:")]
     assert patch.get_gid() == "wind:20.0:60.0"
     x0, x1 = patch.get_x(), patch.get_x() + patch.get_width()
     assert (x0, x1) == pytest.approx((20.0, t[-1]))
     assert fig.axes[0].get_xlim()[1] < 35.0                                  # not stretched to 60 s
     t = np.arange(0.0, 15.0, 0.02)
-    fig, _ = report.fig_yaw([_yaw_run(t, np.zeros_like(t), 0.01 * t)])
+    fig, _ = figures.fig_yaw([_yaw_run(t, np.zeros_like(t), 0.01 * t)])
     assert _wind_spans(fig) == []                                            # a 15 s log: no wind
 
 
 def test_several_logs_overlay_with_a_legend(sitl, foreign):
     run = sitl[0]
     other = report.RunData("sitl2", run.series, run.windows)
-    fig, _ = report.fig_drag([run, other])
+    fig, _ = figures.fig_drag([run, other])
     legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
     assert "sitl" in legend and "sitl2" in legend
     assert _line(fig, "sitl:drag_n").get_color() != _line(fig, "sitl2:drag_n").get_color()
-    fig, skipped = report.fig_positions([run, foreign])
+    fig, skipped = figures.fig_positions([run, foreign])
     assert {"sitl:vehicle_n", "real:vehicle_n"} <= {ln.get_gid() for ln in fig.axes[0].get_lines()}
     assert any(s.startswith("real: target position") for s in skipped)
 
@@ -228,11 +228,11 @@ def test_several_logs_overlay_with_a_legend(sitl, foreign):
 def test_foreign_log_draws_what_it_has(foreign):
     # what can be drawn, from ATTITUDE / LOCAL_POSITION_NED / ATTITUDE_TARGET
     i = np.arange(201)
-    fig, _ = report.fig_path3d([foreign])
+    fig, _ = figures.fig_path3d([foreign])
     xs, ys, zs = _line(fig, "real:vehicle").get_data_3d()
     np.testing.assert_allclose(xs, 0.1 * i, **F32)
     np.testing.assert_allclose(zs, 3.0 + 0.01 * i, **F32)
-    fig, skipped = report.fig_roll_pitch([foreign])
+    fig, skipped = figures.fig_roll_pitch([foreign])
     x, roll = _xy(fig, "real:roll")
     np.testing.assert_allclose(x, 100.0 + 0.1 * i, atol=1e-9)               # time since boot
     np.testing.assert_allclose(roll, 0.05 * np.sin(0.3 * i), **F32)
@@ -240,15 +240,15 @@ def test_foreign_log_draws_what_it_has(foreign):
     np.testing.assert_allclose(roll_d, 1.1 * 0.05 * np.sin(0.3 * i), rtol=1e-5, atol=1e-6)   # from the q
     assert skipped == []
     assert "boot" in fig.axes[-1].get_xlabel() and _wind_spans(fig) == []  # no sim-time wind shading
-    fig, skipped = report.fig_thrust([foreign])
+    fig, skipped = figures.fig_thrust([foreign])
     _, thr = _xy(fig, "real:thrust_norm")
     np.testing.assert_allclose(thr, 0.5 + 0.001 * i, **F32)
     assert any("normalised" in s for s in skipped)
     # what cannot
-    for fn in (report.fig_drag, report.fig_poi, report.fig_errors, report.fig_gains, report.fig_torques):
+    for fn in (figures.fig_drag, figures.fig_poi, figures.fig_errors, figures.fig_gains, figures.fig_torques):
         fig, skipped = fn([foreign])
         assert fig is None and len(skipped) == 1 and skipped[0].startswith("real: ")
-    fig, skipped = report.fig_yaw([foreign])
+    fig, skipped = figures.fig_yaw([foreign])
     assert {ln.get_gid() for ax in fig.axes for ln in ax.get_lines()} == {"real:yaw"}
     assert any("target yaw" in s for s in skipped)
 
@@ -322,7 +322,7 @@ TIME_FIGS = ("fig_drag", "fig_positions", "fig_errors", "fig_gains", "fig_torque
 
 @pytest.mark.parametrize("name", TIME_FIGS)
 def test_every_time_plot_marks_the_flights_events(sitl_ev, name):
-    fig, _ = getattr(report, name)([sitl_ev])
+    fig, _ = getattr(figures, name)([sitl_ev])
     gids = _events(fig)
     # scripted: offboard k = 100 .. 1399 (t = 2.0 .. 28.0 s), markers lost k = 200 .. 213 (4.00 .. 4.26 s),
     # STATUSTEXT WARNING at k = 1400 (28.0 s)
@@ -335,23 +335,23 @@ def test_every_time_plot_marks_the_flights_events(sitl_ev, name):
 
 
 def test_limit_lines_come_from_the_scenario(sitl_ev):
-    fig, _ = report.fig_thrust([sitl_ev])
+    fig, _ = figures.fig_thrust([sitl_ev])
     [lim] = [ln for ln in fig.axes[0].get_lines() if (ln.get_gid() or "").startswith("limit:")]
     assert lim.get_gid() == "limit:thrust_max:27" and lim.get_ydata()[0] == 27.0
-    fig, _ = report.fig_torques([sitl_ev])
+    fig, _ = figures.fig_torques([sitl_ev])
     for ax in fig.axes:
         ys = sorted(ln.get_ydata()[0] for ln in ax.get_lines() if (ln.get_gid() or "").startswith("limit:torque"))
         assert ys == [-0.02, 0.02]
     # without a scenario: no limit drawn (nothing to take it from)
     bare = report.RunData("sitl", sitl_ev.series, sitl_ev.windows, sitl_ev.events, None)
-    fig, _ = report.fig_thrust([bare])
+    fig, _ = figures.fig_thrust([bare])
     assert not [ln for ln in fig.axes[0].get_lines() if (ln.get_gid() or "").startswith("limit:")]
 
 
 def test_no_one_entry_legends(sitl, foreign):
-    fig, _ = report.fig_yaw([foreign])          # one line: the vehicle's yaw
+    fig, _ = figures.fig_yaw([foreign])          # one line: the vehicle's yaw
     assert all(ax.get_legend() is None for ax in fig.axes)
-    fig, _ = report.fig_errors([sitl[0]])       # one run, wind window: two entries
+    fig, _ = figures.fig_errors([sitl[0]])       # one run, wind window: two entries
     assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["sitl", "wind window"]
     for ax in fig.axes[1:]:
         assert ax.get_legend() is None or len(ax.get_legend().get_texts()) >= 2
@@ -360,7 +360,7 @@ def test_no_one_entry_legends(sitl, foreign):
 def test_an_overlaid_run_is_not_hidden_under_the_first(sitl):
     run = sitl[0]
     other = report.RunData("sitl2", run.series, run.windows)
-    fig, _ = report.fig_drag([run, other])
+    fig, _ = figures.fig_drag([run, other])
     a, b = _line(fig, "sitl:drag_n"), _line(fig, "sitl2:drag_n")
     assert a.get_linewidth() > b.get_linewidth() and b.get_zorder() > a.get_zorder()    # wide under, narrow on top
     assert a.get_alpha() < 1.0
@@ -404,7 +404,7 @@ def test_foreign_log_events_sit_on_the_boot_time_axis(lb, tmp_path):
     tlog = read_tlog(b.write(tmp_path / "f.tlog"))
     series = extract_series(tlog)
     run = report.RunData("real", series, resolve_windows(series, None), tuple(flight_events(series, statustexts(tlog))))
-    fig, _ = report.fig_roll_pitch([run])
+    fig, _ = figures.fig_roll_pitch([run])
     assert _events(fig) == {"event:real:FAILSAFE:112.000"}
     assert [e.detail for e in run.events if e.kind.name == "FAILSAFE"] == ["EKF failsafe"]
 
