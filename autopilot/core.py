@@ -24,7 +24,7 @@ from flightcore.config import Scenario
 from flightcore.frames import euler_from_quat, quat_from_euler
 from flightcore.state import VehicleState
 
-# MAV_LANDED_STATE
+# MAV_LANDED_STATE (checked against pymavlink in tests/unit/test_mavlink_enums.py)
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_LANDING = 1, 2, 4
 
 
@@ -41,7 +41,7 @@ class AutopilotCore:
         self.t = state.t
         self.state = state
         self.on_ground = False
-        self.ms = modes.initial_mode_state(self.pers, scenario.initial.armed, state.t)
+        self.mode_state = modes.initial_mode_state(self.pers, scenario.initial.armed, state.t)
         self.ctrl = initial_controller_state(scenario.inner, state)
         self.received: list[AttitudeSetpoint] = []   # drained by the plant loop
         self.pending: list[AttitudeSetpoint] = []    # received, not yet activated (arrival order)
@@ -73,22 +73,22 @@ class AutopilotCore:
     # ------------------------------------------------------------- VehicleHandler
 
     def snapshot(self) -> VehicleSnapshot:
-        base, custom = self.pers.heartbeat_fields(self.ms.mode, self.ms.armed)
+        base, custom = self.pers.heartbeat_fields(self.mode_state.mode, self.mode_state.armed)
         tgt = self.target
         if self.on_ground:
             landed = LANDED_ON_GROUND
-        elif self.ms.armed and modes.control_source(self.ms, self.pers) == modes.LAND:
+        elif self.mode_state.armed and modes.control_source(self.mode_state, self.pers) == modes.LAND:
             landed = LANDED_LANDING
         else:
             landed = LANDED_IN_AIR
         return VehicleSnapshot(
             state=self.state, autopilot=self.pers.autopilot_type, base_mode=base, custom_mode=custom,
-            system_status=modes.system_status(self.ms), landed_state=landed,
+            system_status=modes.system_status(self.mode_state), landed_state=landed,
             target_q_NB=quat_from_euler(tgt.roll, tgt.pitch, tgt.yaw), target_rates=(0.0, 0.0, 0.0),
             target_thrust_norm=tgt.thrust / self.scenario.vehicle.thrust_max, home=self.home)
 
     def command_arm(self, arm: bool, force: bool) -> tuple[int, str]:
-        self.ms, result, reason = modes.request_arm(self.ms, arm, force, self.on_ground, self.t)
+        self.mode_state, result, reason = modes.request_arm(self.mode_state, arm, force, self.on_ground, self.t)
         if result == modes.ACCEPTED and arm and self.output is None:
             self.ctrl = initial_controller_state(self.scenario.inner, self.state)
         return result, reason
@@ -97,13 +97,13 @@ class AutopilotCore:
         name = self.pers.decode_mode(base_mode, custom_mode)
         if name is None:
             return modes.DENIED, f"unknown {self.pers.name} mode {custom_mode}"
-        self.ms, result, reason = modes.request_mode(self.ms, name, self.t, self.scenario.autopilot, self.pers)
+        self.mode_state, result, reason = modes.request_mode(self.mode_state, name, self.t, self.scenario.autopilot, self.pers)
         if result == modes.ACCEPTED and self.pers.behaviour(name) == modes.OFFBOARD and self.active is None:
             self.active = self.latest
         return result, reason
 
     def command_land(self) -> tuple[int, str]:
-        self.ms, result, reason = modes.request_mode(self.ms, self.pers.land_mode, self.t,
+        self.mode_state, result, reason = modes.request_mode(self.mode_state, self.pers.land_mode, self.t,
                                                      self.scenario.autopilot, self.pers)
         return result, reason
 
@@ -111,7 +111,7 @@ class AutopilotCore:
         """A wire-valid setpoint: check thrust semantics, record proof of life."""
         if not -1.0 <= sp.thrust_norm <= 1.0:
             return False
-        self.ms = modes.on_setpoint(self.ms, self.t, self.scenario.autopilot)
+        self.mode_state = modes.on_setpoint(self.mode_state, self.t, self.scenario.autopilot)
         self.received.append(sp)
         self.pending.append(sp)
         if len(self.pending) > 64:
@@ -165,7 +165,7 @@ class AutopilotCore:
 
         Returns the events (the loop turns them into STATUSTEXT at once)."""
         self.t, self.state, self.on_ground = t, state, on_ground
-        self.ms, events = modes.tick(self.ms, t, self.scenario.autopilot, self.pers, landed=on_ground)
+        self.mode_state, events = modes.tick(self.mode_state, t, self.scenario.autopilot, self.pers, landed=on_ground)
         return events
 
     def control(self, state: VehicleState, dt: float) -> tuple[float, tuple[float, float, float]]:
@@ -175,7 +175,7 @@ class AutopilotCore:
         """
         sc = self.scenario
         ap = sc.autopilot
-        source = modes.control_source(self.ms, self.pers)
+        source = modes.control_source(self.mode_state, self.pers)
         if source == "idle":
             self.target = AttitudeTarget(0.0, 0.0, float(state.euler[2]), 0.0)
             self.ctrl = initial_controller_state(sc.inner, state)
@@ -183,10 +183,10 @@ class AutopilotCore:
             self._accumulate(0.0, (0.0, 0.0, 0.0))
             return 0.0, (0.0, 0.0, 0.0)
         if source != modes.OFFBOARD:
-            if self.ms.hold_point is None:
+            if self.mode_state.hold_point is None:
                 self.hold_bias = (0.0, 0.0, 0.0)
-            self.ms = modes.ensure_hold_point(self.ms, state)
-            hp, hy = self.ms.hold_point, self.ms.hold_yaw
+            self.mode_state = modes.ensure_hold_point(self.mode_state, state)
+            hp, hy = self.mode_state.hold_point, self.mode_state.hold_yaw
             if source == modes.HOLD:
                 self.target = hold_position(state, hp, hy, ap, sc.vehicle, self.hold_bias)
                 self.hold_bias = hold_integral_step(self.hold_bias, state, hp, ap, dt)
@@ -225,9 +225,9 @@ class AutopilotCore:
 
     @property
     def offboard(self) -> bool:
-        return modes.control_source(self.ms, self.pers) == modes.OFFBOARD
+        return modes.control_source(self.mode_state, self.pers) == modes.OFFBOARD
 
     @property
     def mode(self) -> str:
-        return self.ms.mode
+        return self.mode_state.mode
 

@@ -321,18 +321,18 @@ class MavlinkEndpoint:
         """The messages of one datagram worth handling; drops counted (docs/wire.md §8). A
         datagram that yields nothing valid counts once as junk; the parser is reset after each
         datagram, so a partial frame cannot swallow the start of the next one."""
-        c = self.counters
+        counters = self.counters
         signing = 0
         if self._key is not None:
             data, signing, garbage = self._signed_frames_only(data)
             if not data:
                 if signing:
-                    c.rx_signing += signing
+                    counters.rx_signing += signing
                     self._said_signing()
                 else:
-                    c.rx_junk += 1
+                    counters.rx_junk += 1
                 return []
-            c.rx_bad += garbage
+            counters.rx_bad += garbage
         p = link.parser
         try:
             msgs = p.parse_buffer(data) or []
@@ -359,14 +359,14 @@ class MavlinkEndpoint:
                 good.append(m)
         bad += int(partial)
         if signing:
-            c.rx_signing += signing
+            counters.rx_signing += signing
             self._said_signing()
         if not good and not signing:
-            c.rx_junk += 1
+            counters.rx_junk += 1
             self.log_limited("junk", logging.WARNING, "link %d: junk datagram of %d bytes dropped (%d so far)",
-                             link.index, len(data), c.rx_junk)
+                             link.index, len(data), counters.rx_junk)
         else:
-            c.rx_bad += bad
+            counters.rx_bad += bad
         return good
 
     def _signed_frames_only(self, data: bytes) -> tuple[bytes, int, int]:

@@ -43,6 +43,8 @@ from dataclasses import dataclass
 from flightcore.config import AutopilotParams
 from flightcore.state import VehicleState
 
+# MAVLink enum values, named; tests/unit/test_mavlink_enums.py checks each against pymavlink
+# (this module stays free of pymavlink: tests/unit/autopilot/test_core_purity.py).
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 # MAV_MODE_FLAG
@@ -204,7 +206,7 @@ def initial_mode_state(pers: Personality, armed: bool, t: float = 0.0) -> ModeSt
     return ModeState(mode=pers.hold_mode, armed=armed, mode_t=t)
 
 
-def on_setpoint(ms: ModeState, t: float, ap: AutopilotParams | None = None) -> ModeState:
+def on_setpoint(mode_state: ModeState, t: float, ap: AutopilotParams | None = None) -> ModeState:
     """Record a setpoint received at simulation time t [s] (proof of life, counted in any mode).
 
     ``ap`` is accepted for callers that pass it but not needed: the stream rule
@@ -214,22 +216,22 @@ def on_setpoint(ms: ModeState, t: float, ap: AutopilotParams | None = None) -> M
     SETPOINT_MIN_SPACING s (enough to judge a >= 2 Hz stream; bounded size at any rate).
     A time earlier than the last one (the simulation clock was reset) starts the record afresh.
     """
-    last = ms.last_setpoint_t
+    last = mode_state.last_setpoint_t
     if last is not None and t < last:
-        return dataclasses.replace(ms, last_setpoint_t=t, setpoint_times=(t,))
-    times = ms.setpoint_times
+        return dataclasses.replace(mode_state, last_setpoint_t=t, setpoint_times=(t,))
+    times = mode_state.setpoint_times
     if not times or t - times[-1] >= SETPOINT_MIN_SPACING:
         lo = bisect.bisect_left(times, t - SETPOINT_MEMORY)
         times = times[lo:] + (t,)
-    return dataclasses.replace(ms, last_setpoint_t=t, setpoint_times=times)
+    return dataclasses.replace(mode_state, last_setpoint_t=t, setpoint_times=times)
 
 
-def stream_start(ms: ModeState, t: float, ap: AutopilotParams) -> float | None:
+def stream_start(mode_state: ModeState, t: float, ap: AutopilotParams) -> float | None:
     """Start [s] of the live setpoint stream at t: the earliest arrival reached from the newest
     by gaps all < 1 / ap.offboard_min_rate_hz, or None if the stream is not live now."""
     gap = 1.0 / ap.offboard_min_rate_hz
-    times = ms.setpoint_times
-    if ms.last_setpoint_t is None or not times or t - ms.last_setpoint_t >= gap:
+    times = mode_state.setpoint_times
+    if mode_state.last_setpoint_t is None or not times or t - mode_state.last_setpoint_t >= gap:
         return None
     i = len(times) - 1
     while i > 0 and times[i] - times[i - 1] < gap:
@@ -237,18 +239,18 @@ def stream_start(ms: ModeState, t: float, ap: AutopilotParams) -> float | None:
     return times[i]
 
 
-def stream_ok(ms: ModeState, t: float, ap: AutopilotParams) -> bool:
+def stream_ok(mode_state: ModeState, t: float, ap: AutopilotParams) -> bool:
     """Setpoints faster than ap.offboard_min_rate_hz, live now, for at least the last second."""
-    start = stream_start(ms, t, ap)
+    start = stream_start(mode_state, t, ap)
     return start is not None and t - start >= STREAM_MIN_DURATION - 1e-9
 
 
-def _enter(ms: ModeState, mode: str, t: float) -> ModeState:
-    return dataclasses.replace(ms, mode=mode, failsafe=None, guided_timed_out=False,
+def _enter(mode_state: ModeState, mode: str, t: float) -> ModeState:
+    return dataclasses.replace(mode_state, mode=mode, failsafe=None, guided_timed_out=False,
                                timed_out_at=None, mode_t=t, hold_point=None, hold_yaw=None)
 
 
-def request_mode(ms: ModeState, mode: str, t: float, ap: AutopilotParams,
+def request_mode(mode_state: ModeState, mode: str, t: float, ap: AutopilotParams,
                  pers: Personality) -> tuple[ModeState, int, str]:
     """Handle a mode change request (DO_SET_MODE / SET_MODE, already decoded to a name).
 
@@ -258,91 +260,91 @@ def request_mode(ms: ModeState, mode: str, t: float, ap: AutopilotParams,
     try:
         spec = pers.spec(mode)
     except ValueError as exc:
-        return ms, DENIED, str(exc)
+        return mode_state, DENIED, str(exc)
     if spec.behaviour is None:
-        return ms, DENIED, spec.refuse_reason or f"{mode} is not supported"
-    if mode == ms.mode:
-        return ms, ACCEPTED, f"already in {mode}"
-    if spec.behaviour == OFFBOARD and not stream_ok(ms, t, ap):
-        return ms, TEMPORARILY_REJECTED, (
+        return mode_state, DENIED, spec.refuse_reason or f"{mode} is not supported"
+    if mode == mode_state.mode:
+        return mode_state, ACCEPTED, f"already in {mode}"
+    if spec.behaviour == OFFBOARD and not stream_ok(mode_state, t, ap):
+        return mode_state, TEMPORARILY_REJECTED, (
             f"{mode} refused: setpoints must stream faster than {ap.offboard_min_rate_hz:g} Hz "
             f"for {STREAM_MIN_DURATION:g} s first")
-    return _enter(ms, mode, t), ACCEPTED, f"mode {mode}"
+    return _enter(mode_state, mode, t), ACCEPTED, f"mode {mode}"
 
 
-def request_arm(ms: ModeState, arm: bool, force: bool, on_ground: bool,
+def request_arm(mode_state: ModeState, arm: bool, force: bool, on_ground: bool,
                 t: float) -> tuple[ModeState, int, str]:
     """Arm / disarm (MAV_CMD_COMPONENT_ARM_DISARM); disarming in flight needs force (21196)."""
     if arm:
-        if ms.armed:
-            return ms, ACCEPTED, "already armed"
-        return dataclasses.replace(ms, armed=True), ACCEPTED, "armed"
-    if not ms.armed:
-        return ms, ACCEPTED, "already disarmed"
+        if mode_state.armed:
+            return mode_state, ACCEPTED, "already armed"
+        return dataclasses.replace(mode_state, armed=True), ACCEPTED, "armed"
+    if not mode_state.armed:
+        return mode_state, ACCEPTED, "already disarmed"
     if not on_ground and not force:
-        return ms, DENIED, f"disarm refused in flight (force with param2 = {FORCE_MAGIC})"
-    return dataclasses.replace(ms, armed=False), ACCEPTED, "disarmed" + (" (forced)" if force else "")
+        return mode_state, DENIED, f"disarm refused in flight (force with param2 = {FORCE_MAGIC})"
+    return dataclasses.replace(mode_state, armed=False), ACCEPTED, "disarmed" + (" (forced)" if force else "")
 
 
-def tick(ms: ModeState, t: float, ap: AutopilotParams, pers: Personality, *,
+def tick(mode_state: ModeState, t: float, ap: AutopilotParams, pers: Personality, *,
          landed: bool = False) -> tuple[ModeState, list[Event]]:
     """Advance failsafes to simulation time t [s]; call once per inner period.
 
     landed : the caller's touchdown detection (on the ground, slow); disarms in the LAND mode.
     """
     events: list[Event] = []
-    if not ms.armed:
-        return ms, events
-    behaviour = pers.behaviour(ms.mode)
+    if not mode_state.armed:
+        return mode_state, events
+    behaviour = pers.behaviour(mode_state.mode)
     if behaviour == OFFBOARD:
-        since = math.inf if ms.last_setpoint_t is None else t - ms.last_setpoint_t
+        since = math.inf if mode_state.last_setpoint_t is None else t - mode_state.last_setpoint_t
         if pers.loss_action == "hold":
             if since > ap.offboard_loss_timeout:
-                ms = dataclasses.replace(_enter(ms, pers.hold_mode, t), failsafe="offboard_lost")
+                mode_state = dataclasses.replace(_enter(mode_state, pers.hold_mode, t), failsafe="offboard_lost")
                 events.append(Event(t, "failsafe",
                                     f"Failsafe: offboard lost (no setpoint for {since:.2f} s > "
                                     f"COM_OF_LOSS_T {ap.offboard_loss_timeout:g} s), {pers.hold_mode}",
                                     SEVERITY_CRITICAL))
-        elif not ms.guided_timed_out:
+        elif not mode_state.guided_timed_out:
             if since > ap.guided_timeout:
-                ms = dataclasses.replace(ms, guided_timed_out=True, timed_out_at=t,
+                mode_state = dataclasses.replace(mode_state, guided_timed_out=True, timed_out_at=t,
                                          failsafe="guided_timeout", hold_point=None, hold_yaw=None)
                 events.append(Event(t, "failsafe",
                                     f"Guided timeout (no setpoint for {since:.2f} s > GUID_TIMEOUT "
                                     f"{ap.guided_timeout:g} s): level, hold altitude",
                                     SEVERITY_WARNING))
-        elif ms.last_setpoint_t is not None and ms.timed_out_at is not None \
-                and ms.last_setpoint_t > ms.timed_out_at:
-            ms = dataclasses.replace(ms, guided_timed_out=False, timed_out_at=None, failsafe=None,
+        elif mode_state.last_setpoint_t is not None and mode_state.timed_out_at is not None \
+                and mode_state.last_setpoint_t > mode_state.timed_out_at:
+            mode_state = dataclasses.replace(mode_state, guided_timed_out=False, timed_out_at=None, failsafe=None,
                                      hold_point=None, hold_yaw=None)
             events.append(Event(t, "recovered", "Guided: setpoints resumed", SEVERITY_NOTICE))
     elif behaviour == LAND and landed:
-        ms = dataclasses.replace(ms, armed=False)
+        mode_state = dataclasses.replace(mode_state, armed=False)
         events.append(Event(t, "disarmed", "Landed: disarmed", SEVERITY_INFO))
-    return ms, events
+    return mode_state, events
 
 
-def control_source(ms: ModeState, pers: Personality) -> str:
+def control_source(mode_state: ModeState, pers: Personality) -> str:
     """What the plant flies now: "idle" (disarmed), "offboard" (last setpoint),
     "level_hold_altitude" (ArduPilot guided timeout), "hold" or "land"."""
-    if not ms.armed:
+    if not mode_state.armed:
         return "idle"
-    b = pers.behaviour(ms.mode)
+    b = pers.behaviour(mode_state.mode)
     if b == OFFBOARD:
-        return "level_hold_altitude" if ms.guided_timed_out else OFFBOARD
+        return "level_hold_altitude" if mode_state.guided_timed_out else OFFBOARD
     return b or "idle"
 
 
-def ensure_hold_point(ms: ModeState, state: VehicleState) -> ModeState:
+def ensure_hold_point(mode_state: ModeState, state: VehicleState) -> ModeState:
     """Capture the hold point / heading from the true state when the current source needs one."""
-    if ms.hold_point is not None:
-        return ms
-    return dataclasses.replace(ms, hold_point=tuple(float(v) for v in state.pos),
+    if mode_state.hold_point is not None:
+        return mode_state
+    return dataclasses.replace(mode_state, hold_point=tuple(float(v) for v in state.pos),
                                hold_yaw=float(state.euler[2]))
 
 
-def system_status(ms: ModeState) -> int:
+def system_status(mode_state: ModeState) -> int:
     """HEARTBEAT.system_status: STANDBY disarmed, CRITICAL under a failsafe, else ACTIVE."""
-    if not ms.armed:
+    if not mode_state.armed:
         return STATE_STANDBY
-    return STATE_CRITICAL if ms.failsafe else STATE_ACTIVE
+    return STATE_CRITICAL if mode_state.failsafe else STATE_ACTIVE

@@ -17,13 +17,13 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.params import MAV_PARAM_TYPE_REAL32, ParamTable
 from autopilot.telemetry import StreamSchedule
+from autopilot.modes import FORCE_MAGIC
 from autopilot.vehicle_interface import AttitudeSetpoint, Counters, VehicleHandler
 from flightcore import wire
 from flightcore.mavlink.modes import CUSTOM_MODE_FLAG, custom_mode_from_command
 
 log = logging.getLogger(__name__)
 
-FORCE_MAGIC = 21196           # MAV_CMD_COMPONENT_ARM_DISARM param2
 # SET_ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK)
 IGNORE_ROLL_RATE = M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
 IGNORE_PITCH_RATE = M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
@@ -172,42 +172,42 @@ class Services:
 
     def on_set_attitude_target(self, m, link) -> None:
         out = self.out
-        c = out.counters
+        counters = out.counters
         if not for_us(m.target_system, m.target_component):
-            c.setpoints_ignored += 1
+            counters.setpoints_ignored += 1
             return
         q = tuple(float(v) for v in m.q)
         mask = int(m.type_mask)
         if not finite(*q, m.thrust):
-            c.rx_nonfinite += 1
-            c.setpoints_rejected += 1
+            counters.rx_nonfinite += 1
+            counters.setpoints_rejected += 1
             return
         if mask & (ATTITUDE_IGNORE | THROTTLE_IGNORE) or not (mask & IGNORE_ROLL_RATE and mask & IGNORE_PITCH_RATE):
-            c.setpoints_rejected += 1
+            counters.setpoints_rejected += 1
             out.statustext_once(f"mask{mask}", M.MAV_SEVERITY_WARNING,
                                 f"SET_ATTITUDE_TARGET type_mask {mask} unsupported", "setpoint")
             return
         norm = math.sqrt(sum(v * v for v in q))
         tol = float(getattr(out.rates(), "quaternion_tolerance", 1e-3))
         if abs(1.0 - norm) > tol:
-            c.setpoints_rejected += 1
+            counters.setpoints_rejected += 1
             out.statustext_once("qnorm", M.MAV_SEVERITY_WARNING, f"SET_ATTITUDE_TARGET |q|={norm:.4f} rejected",
                                 "setpoint")
             return
         yaw_ff = None
         if not mask & IGNORE_YAW_RATE:
             if not finite(m.body_yaw_rate):
-                c.rx_nonfinite += 1
-                c.setpoints_rejected += 1
+                counters.rx_nonfinite += 1
+                counters.setpoints_rejected += 1
                 return
             yaw_ff = float(m.body_yaw_rate)
         q_NB = tuple(v / norm for v in q)
         sp = AttitudeSetpoint(int(m.time_boot_ms), q_NB, float(m.thrust), yaw_ff, mask,
                               m.get_srcSystem(), m.get_srcComponent(), link.index, out.wall())
         if out.handler.setpoint(sp):
-            c.setpoints_accepted += 1
+            counters.setpoints_accepted += 1
         else:
-            c.setpoints_rejected += 1
+            counters.setpoints_rejected += 1
 
     # parameters -----------------------------------------------------------------------
 

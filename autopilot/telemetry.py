@@ -111,12 +111,12 @@ def _u16(v: int) -> int:
     return min(int(v), 65535)
 
 
-def sys_status_fields(c: Counters) -> tuple:
+def sys_status_fields(counters: Counters) -> tuple:
     """SYS_STATUS constructor fields with the receive counters (docs/wire.md §8)."""
-    total = c.rx_messages + c.dropped
-    drop_rate = int(round(10000 * c.dropped / total)) if total else 0
-    return (SENSORS, SENSORS, HEALTH, 0, 16800, -1, 100, drop_rate, _u16(c.dropped), _u16(c.rx_nonfinite),
-            _u16(c.setpoints_rejected), _u16(c.rx_signing), _u16(c.rx_unknown))
+    total = counters.rx_messages + counters.dropped
+    drop_rate = int(round(10000 * counters.dropped / total)) if total else 0
+    return (SENSORS, SENSORS, HEALTH, 0, 16800, -1, 100, drop_rate, _u16(counters.dropped), _u16(counters.rx_nonfinite),
+            _u16(counters.setpoints_rejected), _u16(counters.rx_signing), _u16(counters.rx_unknown))
 
 
 def vehicle_message(msg_id: int, snap: VehicleSnapshot, counters: Counters, wall_s: float,
@@ -124,15 +124,15 @@ def vehicle_message(msg_id: int, snap: VehicleSnapshot, counters: Counters, wall
     """One vehicle message by id from the snapshot: (pymavlink class, constructor fields), or
     None if it is not one the plant sends. wall_s : Unix time [s] for SYSTEM_TIME."""
     s = snap.state
-    ms = int(round(s.t * 1000.0))
+    time_boot_ms = int(round(s.t * 1000.0))
     if msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-        return M.MAVLink_attitude_message, (ms, *s.euler, *s.omega_B)
+        return M.MAVLink_attitude_message, (time_boot_ms, *s.euler, *s.omega_B)
     if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-        return M.MAVLink_attitude_quaternion_message, (ms, *s.q_NB, *s.omega_B, (0.0, 0.0, 0.0, 0.0))
+        return M.MAVLink_attitude_quaternion_message, (time_boot_ms, *s.q_NB, *s.omega_B, (0.0, 0.0, 0.0, 0.0))
     if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-        return M.MAVLink_local_position_ned_message, (ms, *s.pos, *s.vel)
+        return M.MAVLink_local_position_ned_message, (time_boot_ms, *s.pos, *s.vel)
     if msg_id == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
-        return M.MAVLink_attitude_target_message, (ms, 0, tuple(snap.target_q_NB), *snap.target_rates,
+        return M.MAVLink_attitude_target_message, (time_boot_ms, 0, tuple(snap.target_q_NB), *snap.target_rates,
                                                    snap.target_thrust_norm)
     if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
         return M.MAVLink_heartbeat_message, (M.MAV_TYPE_QUADROTOR, snap.autopilot, snap.base_mode,
@@ -142,7 +142,7 @@ def vehicle_message(msg_id: int, snap: VehicleSnapshot, counters: Counters, wall
     if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
         return M.MAVLink_extended_sys_state_message, (M.MAV_VTOL_STATE_UNDEFINED, snap.landed_state)
     if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
-        return M.MAVLink_system_time_message, (int(wall_s * 1e6), ms)
+        return M.MAVLink_system_time_message, (int(wall_s * 1e6), time_boot_ms)
     if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
         h = snap.home
         return M.MAVLink_home_position_message, (0, 0, 0, h[0], h[1], h[2], (1.0, 0.0, 0.0, 0.0),

@@ -22,6 +22,7 @@ import numpy as np
 # MAVLink ids and ports (as PX4 SITL)
 
 VEHICLE_SYSID = 1
+# MAV_COMPONENT values, named (checked against pymavlink in tests/unit/test_mavlink_enums.py).
 AUTOPILOT_COMPID = 1          # MAV_COMP_ID_AUTOPILOT1
 TRUTH_COMPID = 25             # MAV_COMP_ID_USER1: simulation truth, never vehicle data
 COMPANION_COMPID = 191        # MAV_COMP_ID_ONBOARD_COMPUTER

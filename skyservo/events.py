@@ -24,12 +24,12 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 from flightcore import wire
 from skyservo.series import LogSeries, Table
 
-# MAV_SEVERITY values (common.xml): 0 EMERGENCY ... 4 WARNING ... 7 DEBUG.
-SEVERITY_WARNING = 4
+SEVERITY_WARNING = M.MAV_SEVERITY_WARNING   # MAV_SEVERITY: 0 EMERGENCY ... 4 WARNING ... 7 DEBUG
 
 
 class EventKind(enum.Enum):

@@ -55,6 +55,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 from flightcore import wire
 from flightcore.frames import euler_from_quat, quat_from_euler, quat_to_matrix
@@ -67,7 +68,9 @@ _A_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 _B_FRD_FLU = np.diag([1.0, -1.0, -1.0])
 # MAV_SEVERITY (0 EMERGENCY .. 7 DEBUG) -> foxglove.Log level (0 UNKNOWN, 1 DEBUG, 2 INFO,
 # 3 WARNING, 4 ERROR, 5 FATAL).
-_LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}
+_LOG_LEVEL = {M.MAV_SEVERITY_EMERGENCY: 5, M.MAV_SEVERITY_ALERT: 5, M.MAV_SEVERITY_CRITICAL: 5,
+              M.MAV_SEVERITY_ERROR: 4, M.MAV_SEVERITY_WARNING: 3, M.MAV_SEVERITY_NOTICE: 2,
+              M.MAV_SEVERITY_INFO: 2, M.MAV_SEVERITY_DEBUG: 1}
 
 
 # ------------------------------------------------------------------------------------------

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 from flightcore.config import Scenario
 from skyservo.series import LogSeries, Table, extract_series, wall_to_sim
@@ -63,7 +64,7 @@ FAILSAFE_TEXT = re.compile(r"^(Failsafe|Guided timeout)", re.I)
 FAILSAFE_KINDS = ((re.compile(r"^Failsafe: offboard lost", re.I), "offboard_lost"),
                   (re.compile(r"^Guided timeout", re.I), "guided_timeout"),
                   (re.compile(r"^Failsafe", re.I), "failsafe"))
-MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 5, 6
+MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY
 FAILSAFE_TEXT_WINDOW_S = 2.0    # [s wall] a CRITICAL heartbeat this close to a failsafe text is that failsafe
 
 

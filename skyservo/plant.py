@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from pymavlink.dialects.v20 import ardupilotmega as M
+
 from autopilot import lockstep as ls
 from autopilot.core import AutopilotCore
 from autopilot.mavlink_endpoint import MavlinkEndpoint
@@ -46,7 +48,7 @@ from flightcore.errors import ConfigError
 log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_CONFIG, EXIT_CRASH, EXIT_INTERRUPT = 0, 2, 3, 130
-MAV_SEVERITY_EMERGENCY = 0
+MAV_SEVERITY_EMERGENCY = M.MAV_SEVERITY_EMERGENCY
 HOLD_REPUBLISH_S = 1.0   # --wait-for-companion: re-send frame 0 this often (late joiners)
 
 

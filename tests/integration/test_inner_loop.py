@@ -156,7 +156,7 @@ def test_level_hold_altitude_levels_and_returns_to_the_altitude() -> None:
 
 def test_land_descends_at_land_speed_touches_down_and_disarms() -> None:
     pers = modes.personality("px4")
-    ms, result, _ = modes.request_mode(modes.initial_mode_state(pers, armed=True), "LAND", 0.0, AP, pers)
+    mode_state, result, _ = modes.request_mode(modes.initial_mode_state(pers, armed=True), "LAND", 0.0, AP, pers)
     assert result == modes.ACCEPTED
     hist, contact = fly(InitialState(position=(0.0, 0.0, -3.0), attitude=(0.0, 0.0, 0.3)),
                         lambda st: land(st, (0.0, 0.0), 0.3, AP, VEH), 10.0,
@@ -165,8 +165,8 @@ def test_land_descends_at_land_speed_touches_down_and_disarms() -> None:
     assert mid and all(v == pytest.approx(AP.land_speed, abs=0.02) for v in mid)
     assert contact is not None and contact.normal_speed < VEH.crash_speed
     assert math.hypot(hist[-1][0].pos[0], hist[-1][0].pos[1]) < 0.01
-    ms, events = modes.tick(ms, hist[-1][0].t, AP, pers, landed=True)
-    assert not ms.armed and events[0].kind == "disarmed"
+    mode_state, events = modes.tick(mode_state, hist[-1][0].t, AP, pers, landed=True)
+    assert not mode_state.armed and events[0].kind == "disarmed"
 
 
 def test_quaternion_of_the_state_is_consistent_with_its_euler_angles() -> None:

@@ -43,7 +43,7 @@ def test_activate_picks_the_newest_setpoint_not_newer_than_the_due_stamp(paper):
 def test_setpoint_thrust_outside_range_is_refused(paper):
     core = AutopilotCore(paper, "px4", STATE)
     assert not core.setpoint(_sp(20, thrust=1.2))
-    assert core.latest is None and core.ms.last_setpoint_t is None
+    assert core.latest is None and core.mode_state.last_setpoint_t is None
 
 
 def _offboard_thrust(scenario, personality, thrust_norm, state=STATE):

@@ -20,11 +20,11 @@ APM = personality("ardupilot")
 DT = 0.01  # inner period
 
 
-def _stream(ms: ModeState, t0: float, t1: float, rate_hz: float) -> ModeState:
+def _stream(mode_state: ModeState, t0: float, t1: float, rate_hz: float) -> ModeState:
     n = int((t1 - t0) * rate_hz + 1e-9)  # arrivals t0, t0 + 1/rate, ... <= t1
     for i in range(n + 1):
-        ms = on_setpoint(ms, t0 + i / rate_hz)
-    return ms
+        mode_state = on_setpoint(mode_state, t0 + i / rate_hz)
+    return mode_state
 
 
 # ------------------------------------------------------------------ encodings
@@ -99,20 +99,20 @@ def test_unknown_personality_is_named() -> None:
 
 @pytest.mark.parametrize("pers", [PX4, APM])
 def test_offboard_refused_without_a_stream(pers) -> None:
-    ms = initial_mode_state(pers, armed=True)
-    ms2, result, reason = request_mode(ms, pers.offboard_mode, 5.0, AP, pers)
-    assert result == TEMPORARILY_REJECTED and ms2 == ms and "2 Hz" in reason
+    mode_state = initial_mode_state(pers, armed=True)
+    mode_state2, result, reason = request_mode(mode_state, pers.offboard_mode, 5.0, AP, pers)
+    assert result == TEMPORARILY_REJECTED and mode_state2 == mode_state and "2 Hz" in reason
 
 
 @pytest.mark.parametrize("pers", [PX4, APM])
 def test_offboard_accepted_after_one_second_above_2_hz(pers) -> None:
-    ms = _stream(initial_mode_state(pers, armed=True), 10.0, 11.0, 10.0)
+    mode_state = _stream(initial_mode_state(pers, armed=True), 10.0, 11.0, 10.0)
     # 0.5 s of stream is not enough, 1.0 s is.
     short = _stream(initial_mode_state(pers, armed=True), 10.0, 10.5, 10.0)
     assert request_mode(short, pers.offboard_mode, 10.5, AP, pers)[1] == TEMPORARILY_REJECTED
-    ms2, result, _ = request_mode(ms, pers.offboard_mode, 11.0, AP, pers)
-    assert result == ACCEPTED and ms2.mode == pers.offboard_mode and ms2.mode_t == 11.0
-    assert control_source(ms2, pers) == "offboard"
+    mode_state2, result, _ = request_mode(mode_state, pers.offboard_mode, 11.0, AP, pers)
+    assert result == ACCEPTED and mode_state2.mode == pers.offboard_mode and mode_state2.mode_t == 11.0
+    assert control_source(mode_state2, pers) == "offboard"
 
 
 def test_stream_at_2_hz_or_slower_is_not_enough() -> None:
@@ -125,46 +125,46 @@ def test_stream_at_2_hz_or_slower_is_not_enough() -> None:
 
 
 def test_a_gap_restarts_the_stream_clock() -> None:
-    ms = _stream(initial_mode_state(PX4, armed=True), 0.0, 2.0, 50.0)
-    ms = _stream(ms, 2.7, 3.5, 50.0)  # 0.7 s gap, then only 0.8 s of stream
-    assert not stream_ok(ms, 3.5, AP)
-    ms = _stream(ms, 3.52, 3.72, 50.0)
-    assert stream_ok(ms, 3.72, AP)
+    mode_state = _stream(initial_mode_state(PX4, armed=True), 0.0, 2.0, 50.0)
+    mode_state = _stream(mode_state, 2.7, 3.5, 50.0)  # 0.7 s gap, then only 0.8 s of stream
+    assert not stream_ok(mode_state, 3.5, AP)
+    mode_state = _stream(mode_state, 3.52, 3.72, 50.0)
+    assert stream_ok(mode_state, 3.72, AP)
 
 
 def test_setpoint_memory_is_bounded_at_high_rates() -> None:
-    ms = _stream(initial_mode_state(PX4, armed=True), 0.0, 5.0, 1000.0)
-    assert len(ms.setpoint_times) <= modes.SETPOINT_MEMORY / modes.SETPOINT_MIN_SPACING + 1
-    assert ms.last_setpoint_t == pytest.approx(5.0)
-    assert stream_ok(ms, 5.0, AP)
+    mode_state = _stream(initial_mode_state(PX4, armed=True), 0.0, 5.0, 1000.0)
+    assert len(mode_state.setpoint_times) <= modes.SETPOINT_MEMORY / modes.SETPOINT_MIN_SPACING + 1
+    assert mode_state.last_setpoint_t == pytest.approx(5.0)
+    assert stream_ok(mode_state, 5.0, AP)
 
 
 def test_refused_and_unknown_modes_are_denied() -> None:
-    ms = initial_mode_state(APM, armed=True)
-    _, result, reason = request_mode(ms, "GUIDED", 0.0, AP, APM)
+    mode_state = initial_mode_state(APM, armed=True)
+    _, result, reason = request_mode(mode_state, "GUIDED", 0.0, AP, APM)
     assert result == DENIED and "GUIDED_NOGPS" in reason
-    _, result, reason = request_mode(ms, "ACRO", 0.0, AP, APM)
+    _, result, reason = request_mode(mode_state, "ACRO", 0.0, AP, APM)
     assert result == DENIED and "ACRO" in reason
 
 
 def test_hold_and_land_need_no_stream() -> None:
-    ms = initial_mode_state(PX4, armed=True)
-    ms, result, _ = request_mode(ms, "LAND", 1.0, AP, PX4)
-    assert result == ACCEPTED and control_source(ms, PX4) == "land"
-    ms, result, _ = request_mode(ms, "HOLD", 2.0, AP, PX4)
-    assert result == ACCEPTED and control_source(ms, PX4) == "hold"
+    mode_state = initial_mode_state(PX4, armed=True)
+    mode_state, result, _ = request_mode(mode_state, "LAND", 1.0, AP, PX4)
+    assert result == ACCEPTED and control_source(mode_state, PX4) == "land"
+    mode_state, result, _ = request_mode(mode_state, "HOLD", 2.0, AP, PX4)
+    assert result == ACCEPTED and control_source(mode_state, PX4) == "hold"
 
 
 # ------------------------------------------------------------------ arming
 
 
 def test_disarm_in_flight_needs_force() -> None:
-    ms = initial_mode_state(PX4, armed=True)
-    ms2, result, reason = request_arm(ms, False, False, on_ground=False, t=1.0)
-    assert result == DENIED and ms2.armed and "21196" in reason
-    ms3, result, _ = request_arm(ms, False, True, on_ground=False, t=1.0)
+    mode_state = initial_mode_state(PX4, armed=True)
+    mode_state2, result, reason = request_arm(mode_state, False, False, on_ground=False, t=1.0)
+    assert result == DENIED and mode_state2.armed and "21196" in reason
+    ms3, result, _ = request_arm(mode_state, False, True, on_ground=False, t=1.0)
     assert result == ACCEPTED and not ms3.armed
-    ms4, result, _ = request_arm(ms, False, False, on_ground=True, t=1.0)
+    ms4, result, _ = request_arm(mode_state, False, False, on_ground=True, t=1.0)
     assert result == ACCEPTED and not ms4.armed
     ms5, result, _ = request_arm(ms4, True, False, on_ground=True, t=2.0)
     assert result == ACCEPTED and ms5.armed
@@ -175,90 +175,90 @@ def test_disarm_in_flight_needs_force() -> None:
 
 
 def _in_offboard(pers, t_last: float) -> ModeState:
-    ms = _stream(initial_mode_state(pers, armed=True), t_last - 1.0, t_last, 50.0)
-    ms, result, _ = request_mode(ms, pers.offboard_mode, t_last, AP, pers)
+    mode_state = _stream(initial_mode_state(pers, armed=True), t_last - 1.0, t_last, 50.0)
+    mode_state, result, _ = request_mode(mode_state, pers.offboard_mode, t_last, AP, pers)
     assert result == ACCEPTED
-    return ms
+    return mode_state
 
 
-def _tick_until_event(ms: ModeState, t_last: float, ap, pers, n_max: int, mode_before: str | None = None):
+def _tick_until_event(mode_state: ModeState, t_last: float, ap, pers, n_max: int, mode_before: str | None = None):
     """Tick every DT after t_last until the mode machine reports an event (at most n_max ticks);
     (state, events, time it fired or None). mode_before: the mode every earlier tick must keep."""
     for n in range(1, n_max):
         t = t_last + n * DT
-        ms, events = tick(ms, t, ap, pers)
+        mode_state, events = tick(mode_state, t, ap, pers)
         if events:
-            return ms, events, t
+            return mode_state, events, t
         if mode_before is not None:
-            assert ms.mode == mode_before
-    return ms, [], None
+            assert mode_state.mode == mode_before
+    return mode_state, [], None
 
 
 @pytest.mark.parametrize("timeout", [1.0, 0.5])
 def test_px4_offboard_loss_fires_at_com_of_loss_t(timeout: float) -> None:
     ap = dataclasses.replace(AP, offboard_loss_timeout=timeout)
     t_last = 12.34
-    ms, events, fired = _tick_until_event(_in_offboard(PX4, t_last), t_last, ap, PX4, 400, "OFFBOARD")
+    mode_state, events, fired = _tick_until_event(_in_offboard(PX4, t_last), t_last, ap, PX4, 400, "OFFBOARD")
     assert fired is not None
     assert abs((fired - t_last) - timeout) <= DT + 1e-9
-    assert ms.mode == "HOLD" and ms.failsafe == "offboard_lost" and ms.hold_point is None
+    assert mode_state.mode == "HOLD" and mode_state.failsafe == "offboard_lost" and mode_state.hold_point is None
     assert events[0].kind == "failsafe" and "offboard lost" in events[0].text
-    assert system_status(ms) == modes.STATE_CRITICAL
+    assert system_status(mode_state) == modes.STATE_CRITICAL
     # Setpoints returning do not bring PX4 back by itself; a new OFFBOARD request does.
-    ms = _stream(ms, fired + 0.1, fired + 1.2, 50.0)
-    ms, events = tick(ms, fired + 1.2, ap, PX4)
-    assert ms.mode == "HOLD" and not events
-    ms, result, _ = request_mode(ms, "OFFBOARD", fired + 1.2, ap, PX4)
-    assert result == ACCEPTED and ms.failsafe is None
+    mode_state = _stream(mode_state, fired + 0.1, fired + 1.2, 50.0)
+    mode_state, events = tick(mode_state, fired + 1.2, ap, PX4)
+    assert mode_state.mode == "HOLD" and not events
+    mode_state, result, _ = request_mode(mode_state, "OFFBOARD", fired + 1.2, ap, PX4)
+    assert result == ACCEPTED and mode_state.failsafe is None
 
 
 def test_px4_offboard_holds_while_setpoints_stream() -> None:
-    ms = _in_offboard(PX4, 5.0)
+    mode_state = _in_offboard(PX4, 5.0)
     t = 5.0
     for n in range(1, 501):  # 5 s at 100 Hz ticks, setpoints at 50 Hz
         t = 5.0 + n * DT
         if n % 2 == 0:
-            ms = on_setpoint(ms, t)
-        ms, events = tick(ms, t, AP, PX4)
+            mode_state = on_setpoint(mode_state, t)
+        mode_state, events = tick(mode_state, t, AP, PX4)
         assert not events
-    assert ms.mode == "OFFBOARD"
+    assert mode_state.mode == "OFFBOARD"
 
 
 def test_ardupilot_guided_timeout_levels_stays_and_recovers() -> None:
     t_last = 7.0
-    ms, events, fired = _tick_until_event(_in_offboard(APM, t_last), t_last, AP, APM, 500)
+    mode_state, events, fired = _tick_until_event(_in_offboard(APM, t_last), t_last, AP, APM, 500)
     assert fired is not None and abs((fired - t_last) - 3.0) <= DT + 1e-9
-    assert ms.mode == "GUIDED_NOGPS" and ms.guided_timed_out
-    assert control_source(ms, APM) == "level_hold_altitude"
-    assert APM.heartbeat_fields(ms.mode, ms.armed) == (209, 20)
+    assert mode_state.mode == "GUIDED_NOGPS" and mode_state.guided_timed_out
+    assert control_source(mode_state, APM) == "level_hold_altitude"
+    assert APM.heartbeat_fields(mode_state.mode, mode_state.armed) == (209, 20)
     # Still timed out a while later, and hold point captured once from the state.
-    ms, events = tick(ms, fired + 2.0, AP, APM)
-    assert not events and ms.guided_timed_out
+    mode_state, events = tick(mode_state, fired + 2.0, AP, APM)
+    assert not events and mode_state.guided_timed_out
     st = VehicleState(0.0, (1.0, 2.0, -3.0), (0, 0, 0), quat_from_euler(0, 0, 0.4), (0.0, 0.0, 0.4), (0, 0, 0))
-    ms = ensure_hold_point(ms, st)
-    assert ms.hold_point == (1.0, 2.0, -3.0) and ms.hold_yaw == 0.4
-    assert ensure_hold_point(ms, dataclasses.replace(st, pos=(9.0, 9.0, 9.0))).hold_point == (1.0, 2.0, -3.0)
+    mode_state = ensure_hold_point(mode_state, st)
+    assert mode_state.hold_point == (1.0, 2.0, -3.0) and mode_state.hold_yaw == 0.4
+    assert ensure_hold_point(mode_state, dataclasses.replace(st, pos=(9.0, 9.0, 9.0))).hold_point == (1.0, 2.0, -3.0)
     # Setpoints resume: back to the setpoints, still in GUIDED_NOGPS.
-    ms = on_setpoint(ms, fired + 2.5)
-    ms, events = tick(ms, fired + 2.5, AP, APM)
+    mode_state = on_setpoint(mode_state, fired + 2.5)
+    mode_state, events = tick(mode_state, fired + 2.5, AP, APM)
     assert [e.kind for e in events] == ["recovered"]
-    assert ms.mode == "GUIDED_NOGPS" and not ms.guided_timed_out and ms.failsafe is None
-    assert control_source(ms, APM) == "offboard"
+    assert mode_state.mode == "GUIDED_NOGPS" and not mode_state.guided_timed_out and mode_state.failsafe is None
+    assert control_source(mode_state, APM) == "offboard"
 
 
 def test_land_disarms_on_touchdown() -> None:
-    ms, _, _ = request_mode(initial_mode_state(PX4, armed=True), "LAND", 0.0, AP, PX4)
-    ms, events = tick(ms, 1.0, AP, PX4, landed=False)
-    assert ms.armed and not events
-    ms, events = tick(ms, 1.01, AP, PX4, landed=True)
-    assert not ms.armed and events[0].kind == "disarmed"
-    assert control_source(ms, PX4) == "idle"
+    mode_state, _, _ = request_mode(initial_mode_state(PX4, armed=True), "LAND", 0.0, AP, PX4)
+    mode_state, events = tick(mode_state, 1.0, AP, PX4, landed=False)
+    assert mode_state.armed and not events
+    mode_state, events = tick(mode_state, 1.01, AP, PX4, landed=True)
+    assert not mode_state.armed and events[0].kind == "disarmed"
+    assert control_source(mode_state, PX4) == "idle"
 
 
 def test_touchdown_outside_land_does_not_disarm() -> None:
-    ms = initial_mode_state(APM, armed=True)
-    ms, events = tick(ms, 1.0, AP, APM, landed=True)
-    assert ms.armed and not events
+    mode_state = initial_mode_state(APM, armed=True)
+    mode_state, events = tick(mode_state, 1.0, AP, APM, landed=True)
+    assert mode_state.armed and not events
 
 
 def test_vehicle_starts_in_the_hold_mode() -> None:
@@ -267,8 +267,8 @@ def test_vehicle_starts_in_the_hold_mode() -> None:
 
 
 def test_on_setpoint_accepts_the_params_and_survives_a_clock_reset() -> None:
-    ms = _stream(initial_mode_state(PX4, armed=True), 5.0, 6.0, 50.0)
-    assert on_setpoint(ms, 6.1, AP) == on_setpoint(ms, 6.1)
-    reset = on_setpoint(ms, 0.0)
+    mode_state = _stream(initial_mode_state(PX4, armed=True), 5.0, 6.0, 50.0)
+    assert on_setpoint(mode_state, 6.1, AP) == on_setpoint(mode_state, 6.1)
+    reset = on_setpoint(mode_state, 0.0)
     assert reset.setpoint_times == (0.0,) and reset.last_setpoint_t == 0.0
     assert not stream_ok(reset, 0.0, AP)
