@@ -1,4 +1,4 @@
-"""Flight metrics of DESIGN §5 from a tlog alone (used by run, inspect and the benchmarks).
+"""Flight metrics of docs/architecture.md §Run folder, from a tlog alone (used by run, inspect and the benchmarks).
 
 Every metric comes from the plant's simulation truth (DEBUG_FLOAT_ARRAY ``SIMTRUTH``, compid 25),
 never from the companion's own claims (its IBVS array is ignored here). Windows are by
@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 from flightcore.config import Scenario
 from skyservo.series import LogSeries, Table, extract_series, wall_to_sim
@@ -63,7 +64,7 @@ FAILSAFE_TEXT = re.compile(r"^(Failsafe|Guided timeout)", re.I)
 FAILSAFE_KINDS = ((re.compile(r"^Failsafe: offboard lost", re.I), "offboard_lost"),
                   (re.compile(r"^Guided timeout", re.I), "guided_timeout"),
                   (re.compile(r"^Failsafe", re.I), "failsafe"))
-MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 5, 6
+MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY
 FAILSAFE_TEXT_WINDOW_S = 2.0    # [s wall] a CRITICAL heartbeat this close to a failsafe text is that failsafe
 
 
@@ -167,7 +168,7 @@ def empty_metrics() -> dict:
 
 
 def compute_metrics(log: str | os.PathLike | Tlog | LogSeries, scenario: Scenario | None = None) -> dict:
-    """The metrics dict of DESIGN §5 (exactly ``METRIC_KEYS`` plus ``unavailable``).
+    """The metrics dict of docs/architecture.md §Run folder (exactly ``METRIC_KEYS`` plus ``unavailable``).
 
     Parameters
     ----------

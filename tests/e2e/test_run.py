@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.harness import tlog_messages
+from harness import tlog_messages
 from flightcore.config import dump_scenario, load_scenario, with_seed
 
 pytestmark = pytest.mark.e2e
@@ -187,7 +187,7 @@ def test_run_leaves_the_run_folder_and_prints_the_metrics(loop):
                                                  "wind.turbulence_scale=0.2", f"duration={LOOP_S!r}"]), 7)
     assert (loop.out / "scenario.toml").read_text() == dump_scenario(expected)
     assert expected.wind.seeds != load_scenario("paper").wind.seeds
-    # metrics.json has every key of DESIGN §5, and the table on stdout shows exactly it.
+    # metrics.json has every key of docs/architecture.md §Run folder, and the table on stdout shows exactly it.
     assert set(METRIC_KEYS) <= set(loop.metrics)
     assert loop.metrics["verdict"] == "ok" and loop.metrics["failsafes"] == []
     table = {k: v for k, v in loop.metrics.items() if k not in ("failsafes", "verdict")}
@@ -243,7 +243,7 @@ def lockstep_held_until_ms(*flights: Flight) -> float:
     """time_boot_ms up to which every run kept lockstep, minus one frame; inf if all did.
 
     Lockstep is lost only where a process gave up waiting, and both log every such frame
-    (docs/architecture.md, time model): the plant, when frame k's setpoint did not come within
+    (docs/architecture.md §Time model): the plant, when frame k's setpoint did not come within
     autopilot.lockstep_timeout of wall time ("lockstep: no setpoint for the frame at t = ..."),
     and the companion, when the telemetry or target truth of its frame did not come in time
     ("lockstep: no target truth for the frame at t = ..."). A setpoint later than the bound

@@ -12,7 +12,7 @@ from flightcore.config import load_scenario
 from flightcore.frames import quat_from_euler
 from flightcore.state import VehicleState
 
-STATE = VehicleState(t=0.0, pos=(0.1, 0.0, -4.0), vel=(0.0, 0.0, 0.0), quat=(1.0, 0.0, 0.0, 0.0),
+STATE = VehicleState(t=0.0, pos=(0.1, 0.0, -4.0), vel=(0.0, 0.0, 0.0), q_NB=(1.0, 0.0, 0.0, 0.0),
                      euler=(0.0, 0.0, 0.0), omega_B=(0.0, 0.0, 0.0))
 
 
@@ -43,7 +43,7 @@ def test_activate_picks_the_newest_setpoint_not_newer_than_the_due_stamp(paper):
 def test_setpoint_thrust_outside_range_is_refused(paper):
     core = AutopilotCore(paper, "px4", STATE)
     assert not core.setpoint(_sp(20, thrust=1.2))
-    assert core.latest is None and core.ms.last_setpoint_t is None
+    assert core.latest is None and core.mode_state.last_setpoint_t is None
 
 
 def _offboard_thrust(scenario, personality, thrust_norm, state=STATE):
@@ -61,7 +61,7 @@ def test_thrust_semantics_per_personality(paper):
     assert _offboard_thrust(climb, "ardupilot", 0.5) == pytest.approx(hover)       # 0.5 = hold altitude
     up = _offboard_thrust(climb, "ardupilot", 1.0)                                 # climb at 2.5 m/s
     assert up == pytest.approx(min(2.0 * (9.81 + 1.5 * 2.5), 30.0))
-    sinking = VehicleState(0.0, STATE.pos, (0.0, 0.0, 0.4), STATE.quat, STATE.euler, STATE.omega_B)
+    sinking = VehicleState(0.0, STATE.pos, (0.0, 0.0, 0.4), STATE.q_NB, STATE.euler, STATE.omega_B)
     assert _offboard_thrust(climb, "ardupilot", 0.5, sinking) == pytest.approx(2.0 * (9.81 + 1.5 * 0.4))
 
 
