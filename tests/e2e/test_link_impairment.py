@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from autopilot.harness import tlog_messages
+from harness import tlog_messages
 
 pytestmark = pytest.mark.e2e
 

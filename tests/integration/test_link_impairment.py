@@ -14,7 +14,7 @@ import socket
 
 import pytest
 
-from autopilot.harness import PlantThread, send_setpoint
+from harness import PlantThread, send_setpoint
 from flightcore.config import load_scenario
 from flightcore.frames import euler_from_quat, quat_from_euler
 from sim.link_impairment import ImpairmentParams, frame_dropped
