@@ -28,6 +28,21 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# Distributions a plain install leaves out, by top-level module: pyproject.toml's `sim` extra.
+EXTRA_OF_MODULE: dict[str, str] = {"pybullet": "sim", "scipy": "sim", "matplotlib": "sim", "mcap": "sim"}
+
+
+def missing_extra(exc: ImportError) -> str | None:
+    """The one-line message for an import that failed because an extra is not installed (None:
+    some other import error, which is a bug and keeps its traceback)."""
+    top = (getattr(exc, "name", None) or "").partition(".")[0]
+    extra = EXTRA_OF_MODULE.get(top)
+    if extra is None:
+        return None
+    return (f"needs the '{extra}' extra ({top} is not installed): "
+            f"pip install 'skyservo[{extra}]' (or `make venv`)")
+
+
 def _available() -> dict[str, tuple[str, str]]:
     import importlib.util
 
@@ -47,7 +62,14 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         if command is not None and name != command:
             sub.add_parser(name, help=help_text)
             continue
-        mod = importlib.import_module(module)
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as exc:
+            why = missing_extra(exc)
+            if why is None:
+                raise
+            print(f"skyservo {name}: {why}", file=sys.stderr)
+            raise SystemExit(2) from None
         p = sub.add_parser(name, help=help_text, description=(mod.__doc__ or help_text).strip().split("\n\n")[0])
         mod.add_arguments(p)
         p.set_defaults(_module=mod)
@@ -80,6 +102,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._module.main(args) or 0)
     except ConfigError as exc:
         print(f"skyservo {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except ImportError as exc:   # a lazily imported extra (e.g. mcap for export)
+        why = missing_extra(exc)
+        if why is None:
+            raise
+        print(f"skyservo {args.command}: {why}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

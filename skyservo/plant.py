@@ -13,7 +13,8 @@ rates.inner_hz, physics substeps at rates.physics_hz with thrust and torques hel
 
 Exit codes: 0 at the scenario duration or on SIGTERM, 130 on Ctrl-C, 3 on a vehicle crash,
 2 on a configuration error (bad scenario key, bad --mavlink/--gcs URL or --zenoh-listen
-endpoint — checked before anything is opened —, unreadable signing key).
+endpoint — checked before anything is opened —, unreadable signing key). With --verdict the
+plant ends as ``skyservo run`` does (metrics.json with the verdict, the run's exit codes).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import logging
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections import OrderedDict
@@ -471,6 +473,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     p.add_argument("--renderer", choices=("fast", "pybullet", "none"), default=None,
                    help="camera renderer (default: the scenario's; none = no frames)")
+    p.add_argument("--verdict", action="store_true",
+                   help="end as `skyservo run` does: write metrics.json (metrics of flight.tlog, failsafes, verdict) "
+                        "in --out and exit with the run's code (0 ok, 3 crashed, 4 failsafe, 130/143 interrupted); "
+                        "docker-compose.yml uses it")
     p.add_argument("--stage-stats", type=Path, default=None, metavar="FILE",
                    help="write per-stage wall-time sums of the loop here (JSON; benchmarks/bench_e2e.py)")
     add_cv_threads_argument(p)
@@ -526,6 +532,9 @@ def main(args: argparse.Namespace) -> int:
                 signal.signal(s, h)
         if result.exit_code == EXIT_CRASH:
             log.error("skyservo plant: %s", result.reason)
+        if args.verdict:
+            return _conclude(out, scenario, args, result, got)
+        if result.exit_code == EXIT_CRASH:
             return EXIT_CRASH
         if got and got[0] == signal.SIGINT:
             return EXIT_INTERRUPT
@@ -533,3 +542,30 @@ def main(args: argparse.Namespace) -> int:
     finally:
         root.removeHandler(handler)
         handler.close()
+
+
+def _conclude(out: Path, scenario: Scenario, args: argparse.Namespace, result: PlantResult,
+              got: list[int]) -> int:
+    """--verdict: metrics.json and the verdict from this plant's flight.tlog, as ``skyservo run``
+    concludes (:func:`skyservo.run.conclude`); the run's exit code."""
+    from flightcore.config import replace
+    from skyservo.run import conclude
+    from skyservo.supervise import EXIT_INTERRUPTED, EXIT_TERMINATED
+
+    if args.duration is not None:
+        scenario = replace(scenario, duration=args.duration)
+    if args.personality:
+        scenario = replace(scenario, autopilot=replace(scenario.autopilot, personality=args.personality))
+    interrupted = None
+    if got:
+        interrupted = EXIT_INTERRUPTED if got[0] == signal.SIGINT else EXIT_TERMINATED
+    done = conclude(out, scenario, interrupted_code=interrupted, plant_crashed=result.exit_code == EXIT_CRASH,
+                    child_failures=[])
+    if done.metrics is None:   # nothing to judge the flight by: not a success
+        print(f"skyservo plant: FAILED (exit 1): no metrics, {out / 'flight.tlog'} missing or unreadable",
+              file=sys.stderr)
+        return 1 if done.outcome.code == 0 else done.outcome.code
+    log.info("skyservo plant: %s (exit %d): %s", done.outcome.verdict.value, done.outcome.code, done.outcome.reason)
+    print(f"skyservo plant: {done.outcome.verdict.value.upper()} (exit {done.outcome.code}): {done.outcome.reason}; "
+          f"metrics in {out / 'metrics.json'}", file=sys.stderr)
+    return done.outcome.code

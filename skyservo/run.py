@@ -348,27 +348,48 @@ def _fly_locked(scenario: Scenario, out: Path, realtime: bool, progress: bool, w
     interrupted_code = getattr(interrupted, "exit_code", EXIT_INTERRUPTED) if interrupted is not None else None
     if interrupted_code is None:
         _classify_children(stops, ended_early, frozen, fail, short)
+    done = conclude(out, scenario, interrupted_code=interrupted_code, plant_crashed=plant_rc == PLANT_EXIT_CRASH,
+                    child_failures=short)
+    result.code, result.verdict, result.reason = done.outcome.code, done.outcome.verdict, done.outcome.reason
+    result.failsafes, result.metrics = done.failsafes, done.metrics
+    if result.verdict is Verdict.CRASHED:
+        stream.write(f"skyservo run: {done.crash_reason or 'the vehicle crashed'}\n")
+    return result
+
+
+@dataclass(frozen=True)
+class Conclusion:
+    """The end of a flight: the outcome (after writing metrics.json), metrics.json's dict (None
+    without a readable tlog), the failsafes read from the tlog and the crash line of plant.log."""
+
+    outcome: Outcome
+    metrics: dict | None
+    failsafes: list[dict]
+    crash_reason: str | None
+
+
+def conclude(out: Path, scenario: Scenario, *, interrupted_code: int | None, plant_crashed: bool,
+             child_failures: list[str]) -> Conclusion:
+    """metrics.json of a finished flight in ``out``: the metrics of flight.tlog, its failsafes and
+    the verdict (:func:`~skyservo.supervise.classify`), written atomically. Used by ``skyservo run``
+    and by ``skyservo plant --verdict`` (docker-compose.yml). A failed write makes an OK run a
+    child failure (exit 1) and is appended to the reason."""
     metrics = _metrics(out, scenario)
-    crashed = plant_rc == PLANT_EXIT_CRASH or bool((metrics or {}).get("crashed"))
+    crashed = plant_crashed or bool((metrics or {}).get("crashed"))
     crash_reason = _last_line_with(out / "plant.log", "vehicle crashed") if crashed else None
     fs = metrics.pop("failsafes", []) if metrics is not None else []
     outcome = classify(interrupted_code=interrupted_code, crashed=crashed, crash_reason=crash_reason,
-                       child_failures=short, failsafes=fs)
-    result.code, result.verdict, result.reason, result.failsafes = outcome.code, outcome.verdict, outcome.reason, fs
+                       child_failures=child_failures, failsafes=fs)
     if metrics is not None:
         metrics["failsafes"] = fs
         metrics["verdict"] = outcome.verdict.value
         try:
             write_atomic(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
         except WriteError as exc:
-            result.reason = f"{outcome.reason}; {exc}" if outcome.verdict is not Verdict.OK else str(exc)
-            result.code = outcome.code or EXIT_CHILD_FAILED
-            if result.verdict is Verdict.OK:
-                result.verdict = Verdict.CHILD_FAILED
-    result.metrics = metrics
-    if result.verdict is Verdict.CRASHED:
-        stream.write(f"skyservo run: {crash_reason or 'the vehicle crashed'}\n")
-    return result
+            reason = f"{outcome.reason}; {exc}" if outcome.verdict is not Verdict.OK else str(exc)
+            verdict = Verdict.CHILD_FAILED if outcome.verdict is Verdict.OK else outcome.verdict
+            outcome = Outcome(verdict, outcome.code or EXIT_CHILD_FAILED, reason)
+    return Conclusion(outcome, metrics, fs, crash_reason)
 
 
 def _classify_children(stops: Mapping[str, StopResult], ended_early: set[str], frozen: Mapping[str, str],

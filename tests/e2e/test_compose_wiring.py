@@ -1,8 +1,9 @@
 """docker-compose.yml: shape, and its service command lines run as local processes.
 
-No Docker engine exists on CI machines, so the wiring is checked without one: each service's
-``sh -c`` command from the compose file runs as a local process with the compose environment,
-service names mapped to 127.0.0.1 and the fixed container ports replaced by free ones.
+The fast check that runs everywhere, without a Docker engine: each service's ``sh -c`` command
+from the compose file runs as a local process with the compose environment, service names
+mapped to 127.0.0.1 and the fixed container ports replaced by free ones. The real engine
+(images built, flown in containers) is tests/e2e/test_docker.py.
 """
 
 from __future__ import annotations
@@ -39,7 +40,17 @@ def test_compose_shape():
     for name in ("plant", "companion"):
         s = services[name]
         assert s["networks"] == ["sitl"] and "./runs:/runs" in s["volumes"]
-        assert s["build"] == "." and "command" in s and "environment" in s
+        assert "command" in s and "environment" in s
+        # Each role its own Dockerfile target: the companion image has no PyBullet.
+        assert s["build"] == {"context": ".", "target": name}, s["build"]
+    assert services["plant"]["image"] != services["companion"]["image"]
+    # One file for Compose v1 (1.29 rejects a top-level `name:`) and v2: the project name is .env's.
+    assert "name" not in d and "version" not in d
+    env_file = dict(line.split("=", 1) for line in (ROOT / ".env").read_text().splitlines()
+                    if line.strip() and not line.startswith("#"))
+    assert env_file["COMPOSE_PROJECT_NAME"] == "skyservo"
+    # The plant ends as `skyservo run`: metrics.json with the verdict, the run's exit code.
+    assert "--verdict" in services["plant"]["command"][0]
     plant_env = services["plant"]["environment"]
     # The plant sends its companion link to the service name, as PX4 SITL sends to 14540.
     assert "companion:14540" in plant_env["COMPANION_URL"]
@@ -73,47 +84,94 @@ def dockerfile_instructions(text: str) -> list[tuple[str, str]]:
     return out
 
 
+_VALUED_OPTIONS = ("--find-links", "-f", "--root-user-action", "--index-url", "-i", "--extra-index-url")
+
+
 def _pip_install_args(command: str) -> list[str]:
-    """The targets of the first ``pip install`` in a shell command, option flags like --quiet dropped."""
+    """The targets of the first ``pip install`` in a shell command, option flags like --quiet
+    (and the values of options that take one, like --find-links DIR) dropped."""
     words = shlex.split(command, comments=True)
     i = next(i for i in range(len(words) - 1) if words[i] == "pip" and words[i + 1] == "install")
-    args = []
+    args, skip = [], False
     for w in words[i + 2:]:
+        if skip:
+            skip = False
+            continue
         if w in ("&&", ";", "|"):
             break
+        if w in _VALUED_OPTIONS:
+            skip = True
+            continue
         if w.startswith("--"):
             continue
         args.append(w)
     return args
 
 
+def dockerfile_stages(ins: list[tuple[str, str]]) -> list[tuple[str, str, list[tuple[str, str]]]]:
+    """(stage name, base, instructions after its FROM) per ``FROM base AS name`` stage, in order."""
+    stages = []
+    for i, a in ins:
+        if i == "FROM":
+            words = a.split()
+            assert len(words) == 3 and words[1].upper() == "AS", f"every stage is named: FROM {a}"
+            stages.append((words[2], words[0], []))
+        else:
+            assert stages, f"{i} before the first FROM"
+            stages[-1][2].append((i, a))
+    return stages
+
+
 def test_dockerfile_instruction_parser():
     text = "# c\nFROM a:1\n\nRUN x \\\n  # inner\n  && y\nENV A=1 \\\n    B=2\n"
     assert dockerfile_instructions(text) == [("FROM", "a:1"), ("RUN", "x && y"), ("ENV", "A=1 B=2")]
     assert _pip_install_args("python -m pip install --quiet -e '.[dev]' && echo") == ["-e", ".[dev]"]
+    assert _pip_install_args("pip install --quiet --find-links /w -e . && x") == ["-e", "."]
+    assert [(n, b, len(s)) for n, b, s in dockerfile_stages(dockerfile_instructions(
+        "FROM a:1 AS x\nRUN y\nFROM x AS z\n"))] == [("x", "a:1", 1), ("z", "x", 0)]
 
 
-def test_dockerfile_installs_as_make_venv_on_a_pinned_base():
-    ins = dockerfile_instructions((ROOT / "Dockerfile").read_text())
-    froms = [a for i, a in ins if i == "FROM"]
-    assert len(froms) == 1 and re.fullmatch(r"python:3\.11\.\d+-slim(-\w+)?", froms[0]), froms
-    runs = [(k, a) for k, (i, a) in enumerate(ins) if i == "RUN" and "pip install" in a]
-    assert len(runs) == 1, runs
-    (install_at, install), = runs
+def test_dockerfile_targets_companion_without_pybullet_and_plant_as_make_venv_on_a_pinned_base():
+    stages = dockerfile_stages(dockerfile_instructions((ROOT / "Dockerfile").read_text()))
+    names = [n for n, _, _ in stages]
+    assert names[-1] == "plant", "the plant image is the default (last) target"
+    for k, (name, base, _) in enumerate(stages):  # each base: the pinned python image or an earlier stage
+        assert base in names[:k] or re.fullmatch(r"python:3\.11\.\d+-slim(-\w+)?", base), (name, base)
+    by_name = {n: s for n, _, s in stages}
     make = (ROOT / "Makefile").read_text()
     venv_recipe = make[make.index("$(STAMP): pyproject.toml"):].split("\n\n", 1)[0]
     make_install = next(line for line in venv_recipe.splitlines() if "pip install" in line and "-e" in line)
+    assert _pip_install_args(make_install) == ["-e", ".[dev,sim]"], make_install
+
+    def installs(stage):
+        return [(k, a) for k, (i, a) in enumerate(stage) if i == "RUN" and "pip install" in a]
+
+    # companion: a plain install after every COPY, no apt, no extras: pyproject.toml's
+    # dependencies alone (no pybullet, scipy, matplotlib) are the companion image.
+    comp = by_name["companion"]
+    (at, install), = installs(comp)
+    assert _pip_install_args(install) == ["-e", "."], install
+    assert max(k for k, (i, _) in enumerate(comp) if i == "COPY") < at
+    assert not any("apt-get" in a for i, a in comp if i == "RUN")
+    deps = " ".join(tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"])
+    for heavy in ("pybullet", "scipy", "matplotlib", "mcap"):
+        assert heavy not in deps, f"{heavy} in the plain install (the companion image)"
+    # plant: built on the companion stage, the same install as `make venv`.
+    plant_base = next(b for n, b, _ in stages if n == "plant")
+    assert plant_base == "companion"
+    (_, install), = installs(by_name["plant"])
     assert _pip_install_args(install) == _pip_install_args(make_install), (install, make_install)
-    # the install comes after every COPY (the tree it installs is complete)
-    assert max(k for k, (i, _) in enumerate(ins) if i == "COPY") < install_at
-    entry = json.loads(next(a for i, a in ins if i == "ENTRYPOINT"))
+    entry = json.loads(next(a for i, a in comp if i == "ENTRYPOINT"))
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
     assert entry[0] in scripts, f"ENTRYPOINT {entry} is not a console script of pyproject.toml"
 
 
 def _image_tree(dest: Path) -> Path:
-    """/opt/skyservo as the Dockerfile's COPY instructions fill it (sources relative to the repo)."""
-    ins = dockerfile_instructions((ROOT / "Dockerfile").read_text())
+    """/opt/skyservo as the companion stage's COPY instructions fill it (sources relative to the
+    repo; the plant stage adds only wheels to it)."""
+    stages = dockerfile_stages(dockerfile_instructions((ROOT / "Dockerfile").read_text()))
+    ins = next(s for n, _, s in stages if n == "companion")
+    assert not any(i == "COPY" and "--from" not in a for i, a in next(s for n, _, s in stages if n == "plant"))
     workdir = Path(next(a for i, a in ins if i == "WORKDIR"))
     root = dest / workdir.relative_to("/")
     root.mkdir(parents=True)
@@ -193,16 +251,17 @@ def test_compose_commands_close_the_loop_as_local_processes(tmp_path):
         pytest.fail("the skyservo console script is not installed next to the test interpreter")
     d = load_compose()
     ports = {14540: free_port(), 14550: free_port(), 7447: free_port(socket.SOCK_STREAM)}
-    scenario = tmp_path / "short.toml"
-    # The paper scenario, shortened: same code path as `docker compose up`.
-    scenario.write_text((ROOT / "scenarios" / "paper.toml").read_text().replace("duration = 80.0", "duration = 6.0"))
+    # The paper scenario, shortened by the compose file's DURATION: the same command lines as
+    # `docker compose up`.
+    duration = 6.0
     run_dir = tmp_path / "runs" / "compose"
     procs = {}
     path = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
     try:
         for name in ("companion", "plant"):  # compose order: plant depends_on companion
             svc = d["services"][name]
-            env = _env_for(svc, {"SCENARIO": str(scenario), "RUN_DIR": str(run_dir)})
+            env = _env_for(svc, {"SCENARIO": "paper", "RUN_DIR": str(run_dir), "DURATION": f"{duration:g}",
+                                 "RENDERER": ""})
             env = {k: _localise(v, ports) if ":" in v else v for k, v in env.items()}
             cmd = svc["command"][0].replace("$$", "$")
             full_env = {**os.environ, **env, "PATH": path}
@@ -211,6 +270,13 @@ def test_compose_commands_close_the_loop_as_local_processes(tmp_path):
         rc = procs["plant"].wait(timeout=240)
         out = (tmp_path / "plant.out").read_text(errors="replace")
         assert rc == 0, f"plant exited {rc}:\n{out[-3000:]}"
+        # `up --abort-on-container-exit` stops the companion with SIGTERM once the plant exits: a
+        # clean end (exit 0, its log closed with the reason).
+        procs["companion"].send_signal(signal.SIGTERM)
+        comp_rc = procs["companion"].wait(timeout=20)
+        comp_out = (tmp_path / "companion.out").read_text(errors="replace")
+        assert comp_rc == 0, f"companion exited {comp_rc} on SIGTERM:\n{comp_out[-3000:]}"
+        assert "companion finished:" in (run_dir / "companion.log").read_text()
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -239,3 +305,7 @@ def test_compose_commands_close_the_loop_as_local_processes(tmp_path):
     # and the vehicle went to OFFBOARD.
     assert setpoints >= 250, f"only {setpoints} setpoints from the companion"
     assert offboard, "the vehicle never reported OFFBOARD"
+    # The plant's --verdict: metrics.json of its own tlog, as `skyservo run` writes it.
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["verdict"] == "ok" and metrics["failsafes"] == [], metrics
+    assert duration - 0.1 <= metrics["duration_s"] <= duration + 0.1, metrics["duration_s"]
