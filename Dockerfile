@@ -10,7 +10,8 @@ FROM python:3.11.7-slim-bookworm AS companion
 
 ENV PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_ROOT_USER_ACTION=ignore
 
 WORKDIR /opt/skyservo
 COPY pyproject.toml README.md ./

@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: venv run test test-unit bench clean mavproxy-venv
+.PHONY: venv run test test-unit bench clean mavproxy-venv docker-build docker-up test-docker
 
 venv: $(STAMP)
 
@@ -36,6 +36,18 @@ test: venv mavproxy-venv
 
 test-unit: venv
 	$(PY) -m pytest tests/unit $(PYTEST_ARGS)
+
+# docker compose (README "docker compose"): Compose v1 (docker-compose 1.29) or v2 (docker compose).
+COMPOSE ?= $(shell command -v docker-compose >/dev/null 2>&1 && echo docker-compose || echo docker compose)
+docker-build:
+	$(COMPOSE) build
+
+docker-up:
+	$(COMPOSE) up --abort-on-container-exit --exit-code-from plant
+
+# The real-engine test alone (own dockerd on a private socket; part of `make test`).
+test-docker: venv
+	$(PY) -m pytest -m docker tests/e2e/test_docker.py $(PYTEST_ARGS)
 
 bench: venv
 	$(PY) benchmarks/bench_components.py

@@ -35,7 +35,8 @@ DAEMON_START_S = 90.0                          # [s] for dockerd to answer
 PULL_S = 60.0                                  # [s] for a pull of the base image (no registry: give up)
 BASE_S = 600.0                                 # [s] for the stand-in base (debootstrap)
 BUILD_S = 900.0                                # [s] for both images
-FLIGHT_S = 420.0                               # [s] for `up` to end (pip install in gcs + flight + metrics)
+GCS_READY_S = 300.0                            # [s] for MAVProxy to install and listen in its container
+FLIGHT_S = 300.0                               # [s] for `up` to end (flight + metrics)
 
 
 def _kernel_cannot_run_containers() -> str | None:
@@ -221,8 +222,13 @@ def test_compose_builds_and_flies_the_paper_scenario_in_containers(engine):
              "print(u.find_spec('pybullet') is None, u.find_spec('scipy') is None, shutil.which('gcc') is None)")
     r = eng.docker("run", "--rm", "--entrypoint", "python", "skyservo-companion:latest", "-c", probe)
     assert r.returncode == 0 and r.stdout.split() == ["True", "True", "True"], (r.stdout, r.stderr)
-    r = eng.docker("run", "--rm", "skyservo-companion:latest", "plant", "--help")
-    assert r.returncode == 2 and "'sim' extra" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    r = eng.docker("run", "--rm", "skyservo-companion:latest", "report", "--help")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert r.stderr.startswith("skyservo report: needs the 'sim' extra (matplotlib is not installed)"), r.stderr
+    r = eng.docker("run", "--rm", "skyservo-companion:latest", "plant", "--gcs", "none", "--zenoh-listen", "none",
+                   "--out", "/tmp/p", "--duration", "1")   # PyBullet is imported when the physics is built
+    assert r.returncode == 2, (r.returncode, r.stderr[-2000:])
+    assert r.stderr.strip().splitlines()[-1].startswith("skyservo plant: needs the 'sim' extra (pybullet"), r.stderr
     r = eng.docker("run", "--rm", "skyservo-companion:latest", "companion", "--help")
     assert r.returncode == 0 and "--zenoh-connect" in r.stdout, r.stderr
     r = eng.docker("run", "--rm", "--entrypoint", "python", "skyservo:latest", "-c", "import pybullet, scipy, mcap")
@@ -232,6 +238,24 @@ def test_compose_builds_and_flies_the_paper_scenario_in_containers(engine):
     flight_env = {**env, "RUN_DIR": f"/runs/{run_name}", "DURATION": f"{DOCKER_DURATION_S:g}", "RENDERER": "fast",
                   "GCS_URL": "udpout:gcs:14550", "GCS_FORWARD": f"udpout:host.docker.internal:{listener.port}"}
     try:
+        # MAVProxy installs when its container starts (tens of seconds); a short flight would be
+        # over before it listens, so the gcs service is started first and awaited: its UDP port
+        # open inside the container (/proc/net/udp, 14550 = 0x38D6).
+        t0 = time.monotonic()
+        r = _run(compose + ["--profile", "gcs", "up", "-d", "gcs"], flight_env, 120, "docker-compose up gcs")
+        assert r.returncode == 0, r.stderr[-3000:]
+        gcs_id = _run(compose + ["ps", "-q", "gcs"], flight_env, 60, "docker-compose ps").stdout.strip()
+        deadline = time.monotonic() + GCS_READY_S
+        while True:
+            r = eng.docker("exec", gcs_id, "cat", "/proc/net/udp")
+            if r.returncode == 0 and ":38D6 " in r.stdout:
+                break
+            if time.monotonic() > deadline or r.returncode != 0:
+                logs = _run(compose + ["--profile", "gcs", "logs", "--no-color", "gcs"], flight_env, 60, "logs")
+                pytest.fail(f"MAVProxy did not listen on UDP 14550 within {GCS_READY_S:g} s (exec rc "
+                            f"{r.returncode}):\n{logs.stdout[-3000:]}{r.stderr[-1000:]}")
+            time.sleep(1.0)
+        eng.timings["gcs_ready_s"] = time.monotonic() - t0
         t0 = time.monotonic()
         up = _run(compose + ["--profile", "gcs", "up", "--abort-on-container-exit", "--exit-code-from", "plant",
                              "--no-build"], flight_env, FLIGHT_S, "docker-compose up")
