@@ -309,3 +309,38 @@ def test_compose_commands_close_the_loop_as_local_processes(tmp_path):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["verdict"] == "ok" and metrics["failsafes"] == [], metrics
     assert duration - 0.1 <= metrics["duration_s"] <= duration + 0.1, metrics["duration_s"]
+
+
+# --------------------------------------------------------------------------------------------
+# The companion image is a plain install (no `sim` extra): a subcommand that needs it says so
+# in one line (exit 2), checked here by hiding the extra's modules from a local interpreter.
+
+_HIDE = """
+import sys, importlib.abc
+class Hide(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.partition('.')[0] in {hidden!r}:
+            raise ModuleNotFoundError(f"No module named {{name!r}}", name=name)
+sys.meta_path.insert(0, Hide())
+from skyservo.cli import main
+sys.exit(main({argv!r}))
+"""
+
+
+@pytest.mark.parametrize("argv, module", [
+    (["report", "--help"], "matplotlib"),                        # imported with the subcommand
+    (["plant", "--gcs", "none", "--zenoh-listen", "none", "--duration", "0.1"], "pybullet"),  # at run time
+])
+def test_missing_sim_extra_is_one_line_naming_the_extra(tmp_path, argv, module):
+    from skyservo.cli import missing_extra
+
+    assert missing_extra(ModuleNotFoundError("x", name="cv2")) is None   # not an extra: a real bug
+    if argv[0] == "plant":
+        argv = argv + ["--out", str(tmp_path / "p")]
+    code = _HIDE.format(hidden={"pybullet", "scipy", "matplotlib", "mcap"}, argv=argv)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 2, (r.returncode, r.stderr[-3000:])
+    last = r.stderr.strip().splitlines()[-1]
+    assert last == (f"skyservo {argv[0]}: needs the 'sim' extra ({module} is not installed): "
+                    "pip install 'skyservo[sim]' (or `make venv`)"), r.stderr[-3000:]
+    assert "Traceback" not in r.stderr
