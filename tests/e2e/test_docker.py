@@ -33,10 +33,10 @@ BASE_IMAGE = "python:3.11.7-slim-bookworm"     # the Dockerfile's FROM and the g
 DOCKER_DURATION_S = 20.0                       # [s of sim time] the compose flight
 DAEMON_START_S = 90.0                          # [s] for dockerd to answer
 PULL_S = 60.0                                  # [s] for a pull of the base image (no registry: give up)
-BASE_S = 600.0                                 # [s] for the stand-in base (debootstrap)
-BUILD_S = 900.0                                # [s] for both images
-GCS_READY_S = 300.0                            # [s] for MAVProxy to install and listen in its container
-FLIGHT_S = 300.0                               # [s] for `up` to end (flight + metrics)
+BASE_S = 420.0                                 # [s] for the stand-in base (debootstrap)
+BUILD_S = 420.0                                # [s] for both images
+GCS_READY_S = 240.0                            # [s] for MAVProxy to install and listen in its container
+FLIGHT_S = 240.0                               # [s] for `up` to end (flight + metrics)
 
 
 def _kernel_cannot_run_containers() -> str | None:
@@ -202,6 +202,8 @@ class Listener:
         self.sock.close()
 
 
+# The whole test, the engine's start and the base image included (cold: about 4 min here).
+@pytest.mark.timeout(1200)
 def test_compose_builds_and_flies_the_paper_scenario_in_containers(engine):
     eng = engine
     project = f"skyservo-test-{os.getpid()}"
