@@ -344,3 +344,27 @@ def test_missing_sim_extra_is_one_line_naming_the_extra(tmp_path, argv, module):
     assert last == (f"skyservo {argv[0]}: needs the 'sim' extra ({module} is not installed): "
                     "pip install 'skyservo[sim]' (or `make venv`)"), r.stderr[-3000:]
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.e2e
+def test_plant_verdict_on_sigterm_is_interrupted_143_as_skyservo_run(tmp_path):
+    """`docker stop` sends SIGTERM: the plant's --verdict then writes metrics.json with the
+    verdict `interrupted` and exits 143, as `skyservo run` does when it is stopped by SIGTERM."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "skyservo.cli", "plant", "--gcs", "none", "--zenoh-listen", "none",
+           "--renderer", "none", "--realtime", "--duration", "60", "--out", str(out), "--verdict"]
+    p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not ((out / "flight.tlog").exists() and (out / "flight.tlog").stat().st_size > 20000):
+            assert p.poll() is None and time.monotonic() < deadline, p.communicate(timeout=10)
+            time.sleep(0.2)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 143, (p.returncode, err[-3000:])
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["verdict"] == "interrupted" and 0 < metrics["duration_s"] < 60, metrics
+    assert err.strip().splitlines()[-1].startswith("skyservo plant: INTERRUPTED (exit 143): stopped by SIGTERM")
