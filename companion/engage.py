@@ -149,9 +149,10 @@ class EngageParams:
     arm: bool = False
     allow_external_offboard: bool = False
     reengage_max: int = 3
+    link_timeout: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("engage_after", "lost_keep", "lost_hold", "retry_after", "confirm_timeout"):
+        for name in ("engage_after", "lost_keep", "lost_hold", "retry_after", "confirm_timeout", "link_timeout"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"EngageParams.{name} = {v!r} must be finite and >= 0")
@@ -443,3 +444,21 @@ def _dry_run(state: EngageState, t: float, seen: bool, p: EngageParams) -> tuple
     lost_since = state.lost_since if math.isfinite(state.lost_since) else t
     sp = SetpointKind.HOVER if _elapsed(t, lost_since, p.lost_keep) else SetpointKind.KEEP
     return replace(state, lost_since=lost_since), Decision(sp, waiting_for="target lost (dry run)")
+
+
+def link_view(view: VehicleView, t: float, last_attitude_t: float | None, p: EngageParams) -> VehicleView:
+    """The vehicle view with the link judged on frame time as well as on heartbeats.
+
+    The client's heartbeat timeout is seconds of wall time (a few heartbeats, as MAVSDK and
+    QGroundControl count them); an outage shorter than that but longer than the autopilot's
+    offboard-loss timeout (PX4 COM_OF_LOSS_T, 1 s) would end in the autopilot's failsafe hold
+    with the link never seen lost, and the hold read as a pilot takeover. ATTITUDE streams at the
+    frame rate or faster on the companion link, so no new ATTITUDE for ``p.link_timeout`` of frame
+    time [s] (``last_attitude_t``: its newest sample on the frame clock; None before the first)
+    counts as a lost link too, with the mode unknown as for a lost heartbeat (a hold read from a
+    stale link is no pilot's decision). t : frame time [s].
+    """
+    if view.connected and last_attitude_t is not None and t - last_attitude_t > p.link_timeout:
+        return replace(view, connected=False, mode=VehicleMode.UNKNOWN, mode_name="")
+    return view
+

@@ -128,7 +128,7 @@ class Companion:
         self.params = eng.EngageParams(engage_after=c.engage_after, lost_keep=c.lost_keep, lost_hold=c.lost_hold,
                                        dry_run=options.dry_run, arm=options.arm,
                                        allow_external_offboard=options.allow_external_offboard,
-                                       reengage_max=c.reengage_max)
+                                       reengage_max=c.reengage_max, link_timeout=c.link_timeout)
         self.attitude = AttitudeHistory()
         self.velocity = History(3)
         self.frame_clock = fc.initial(options.frame_clock, camera.clock)
@@ -368,8 +368,12 @@ class Companion:
         sc = self.sc
         t = m.t
         before = self.engage.phase
-        self.engage, dec = eng.engage_step(self.engage, eng.EngageInputs(t, m.target_visible, self.client.view(),
-                                                                         self.abort), self.params)
+        # ATTITUDE freshness on frame time judges the link too (engage.link_view); a replayed
+        # video's frame times have nothing to do with the live autopilot's, so not there.
+        latest = self.attitude.latest() if self.frame_clock in (fc.FrameClock.AUTOPILOT, fc.FrameClock.LOCAL) else None
+        view = eng.link_view(self.client.view(), t, None if latest is None else latest.t, self.params)
+        self.engage, dec = eng.engage_step(self.engage, eng.EngageInputs(t, m.target_visible, view, self.abort),
+                                           self.params)
         if not self.summary.phases:
             self.summary.phases.append((t, before.value))
         if self.engage.phase is not before:

@@ -246,6 +246,9 @@ class CompanionParams:
                                     doc="relative-motion estimator filter bandwidth (estimate mode)")
     reengage_max: int = _f(3, "-", 0, 100, doc="re-engagements after an autopilot link outage per run "
                                                 "(vehicle found in hold when the link is back)")
+    link_timeout: float = _f(0.5, "s", 0.0, 60.0, lo_open=True,
+                             doc="frame time without a new ATTITUDE after which the autopilot link counts as "
+                                 "lost (also while heartbeats are still within their timeout)")
 
 
 @dataclass(frozen=True)

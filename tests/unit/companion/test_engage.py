@@ -8,7 +8,7 @@ import pytest
 
 from dataclasses import replace
 
-from companion.engage import (EngageInputs, EngageParams, Phase, Request, SetpointKind, VehicleMode, VehicleView,
+from companion.engage import (EngageInputs, EngageParams, Phase, Request, SetpointKind, VehicleMode, VehicleView, link_view,
                               engage_step, initial_state)
 from flightcore.wire import COMPANION_STATES
 
@@ -364,3 +364,37 @@ def test_state_index_matches_wire_enum():
         assert initial_state().__class__(phase=Phase(name)).index == i == Phase(name).index
     with pytest.raises(ValueError):
         EngageParams(lost_keep=2.0, lost_hold=1.0)
+
+
+def test_link_view_counts_stale_attitude_as_a_lost_link_on_frame_time():
+    p = replace(P, link_timeout=0.5)
+    assert link_view(OFFB, 10.0, None, p) is OFFB                     # nothing received yet: heartbeats decide
+    assert link_view(OFFB, 10.0, 9.5, p) is OFFB                      # exactly the timeout: still fresh
+    assert link_view(OFFB, 10.0, 9.48, p) == replace(OFFB, connected=False, mode=VehicleMode.UNKNOWN, mode_name="")
+    assert link_view(LOST, 10.0, 9.99, p) is LOST                     # a lost heartbeat stays lost
+    with pytest.raises(ValueError):
+        EngageParams(link_timeout=math.nan)
+
+
+def test_an_outage_shorter_than_the_heartbeat_timeout_still_reengages_after_the_failsafe():
+    """A 2 s outage (PX4's offboard-loss failsafe fires after 1 s) while the client's heartbeat
+    timeout (3 s of wall time) never runs out: heartbeats say "connected" throughout, only the
+    ATTITUDE stream stops. Judged on heartbeats alone the hold after it reads as a pilot takeover
+    (the old behaviour: Phase.PILOT); with the frame-time link view it is the failsafe, re-engaged."""
+    state = _tracking_state()
+    t0, last_att = 1.0, 1.0
+    for k in range(100):                                              # 2 s of frames, no ATTITUDE
+        t = round(t0 + k * DT, 10)
+        view = link_view(OFFB if t < 2.0 else HOLD, t, last_att, P)  # failsafe hold from 2.0 s
+        state, dec = engage_step(state, EngageInputs(t, True, view), P)
+        assert dec.request is None
+    t = round(t0 + 100 * DT, 10)                                      # the link is back, in hold
+    state, dec = engage_step(state, EngageInputs(t, True, link_view(HOLD, t, t, P)), P)
+    assert state.phase is Phase.STREAMING and state.reengages == 1
+    assert [text for _, text in dec.messages] == ["link back, vehicle in AUTO.LOITER: re-engaging (1/3)"]
+    # heartbeats alone: the same sequence ends with the pilot owning the vehicle
+    old = _tracking_state()
+    for k in range(101):
+        t = round(t0 + k * DT, 10)
+        old, _ = engage_step(old, EngageInputs(t, True, OFFB if t < 2.0 else HOLD), P)
+    assert old.phase is Phase.PILOT
