@@ -23,7 +23,7 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -35,8 +35,10 @@ from flightcore.frames import euler_rates, rotation_matrix
 from flightcore.stage_timer import OFF, StageTimer
 from flightcore.state import AttitudeThrustSetpoint
 
+from companion import board_pose as bp
 from companion import engage as eng
 from companion import frame_clock as fc
+from companion import target_search as ts
 from companion.attitude_buffer import AttitudeHistory, AttitudeSample, History
 from companion.camera_sources import CameraSource, Frame
 from companion.estimator import EstimatorState, estimator_step
@@ -75,10 +77,14 @@ class Measurement:
     markers: int
     features: Features | None
     motion: RelativeMotion | None
+    predicted: bool = False
+    h_ref: float = math.nan
+    search_messages: tuple[tuple[int, str], ...] = ()
 
     @property
     def target_visible(self) -> bool:
-        """Four markers, valid features and a relative motion: the outer law can run."""
+        """Features (from the markers seen, or from the predicted target while searching) and a
+        relative motion: the outer law can run."""
         return self.features is not None and self.motion is not None
 
 
@@ -112,6 +118,7 @@ class Companion:
         tg = self.sc.target
         self.detector = ArucoDetector(tg.dictionary, tuple(tg.marker_ids), refine=True)
         self.eps_d = epsilon_desired(tg.board_length, tg.board_width, self.sc.camera.focal_length, self.sc.outer.z_d)
+        self.layout = bp.BoardLayout.from_target(tg)
         cal = options.calibration
         if cal is not None and cal.R_BC is not None:
             self.R_BC: np.ndarray | None = cal.R_BC
@@ -124,8 +131,12 @@ class Companion:
                                        dry_run=options.dry_run, arm=options.arm,
                                        allow_external_offboard=options.allow_external_offboard,
                                        reengage_max=c.reengage_max)
+        self.search_params = ts.SearchParams(z_d=self.sc.outer.z_d, predict=c.search_predict, alt=c.search_alt,
+                                             alt_step=c.search_alt_step, timeout=c.search_timeout,
+                                             max_attempts=c.search_max, climb_rate=c.search_climb_rate)
         self.attitude = AttitudeHistory()
         self.velocity = History(3)
+        self.position = History(3)
         self.frame_clock = fc.initial(options.frame_clock, camera.clock)
         self.abort: str | None = None
         self._warned: set[str] = set()
@@ -135,6 +146,7 @@ class Companion:
 
     def _reset_run_state(self) -> None:
         self.engage = eng.initial_state()
+        self.search = ts.initial_state()
         self.outer_state = initial_outer_state(self.sc.outer)
         self.estimator = EstimatorState()
         # The feature acceleration the last outer-loop output imposes (zeta'' = -e''), fed to the
@@ -168,7 +180,9 @@ class Companion:
                 self.attitude.add(AttitudeSample(t, msg.roll, msg.pitch, msg.yaw, msg.rollspeed,
                                                  msg.pitchspeed, msg.yawspeed))
             elif mtype == "LOCAL_POSITION_NED":
-                self.velocity.add(self._to_frame_clock(msg.time_boot_ms), (msg.vx, msg.vy, msg.vz))
+                tf = self._to_frame_clock(msg.time_boot_ms)
+                self.velocity.add(tf, (msg.vx, msg.vy, msg.vz))
+                self.position.add(tf, (msg.x, msg.y, msg.z))
 
     def _to_frame_clock(self, time_boot_ms: int) -> float:
         ts = self.client.timesync
@@ -208,6 +222,7 @@ class Companion:
         if self.frame_clock is fc.FrameClock.LOCAL:
             self.attitude = AttitudeHistory()  # the samples so far were on the autopilot clock
             self.velocity = History(3)
+            self.position = History(3)
         log.info("frame clock: %s (first stamp %.3f s)", self.frame_clock.value, t)
 
     def _attitude_at(self, t: float) -> AttitudeSample | None:
@@ -279,6 +294,7 @@ class Companion:
             self._reset_run_state()
             self.attitude = AttitudeHistory()
             self.velocity = History(3)
+            self.position = History(3)
         m = self.measure(frame)
         cmd = self.decide(m)
         self.command(m, cmd)
@@ -306,23 +322,59 @@ class Companion:
         det = self.detector.detect_tracked(frame.image, self.last_detection)
         self.last_detection = det
         st.lap("detection")
-        feats = None
-        if det.count == 4 and att is not None:
-            points = det.centres_px
+        feats, pose, predicted = None, None, False
+        if det.count >= 1 and att is not None:
+            fx, fy, cx, cy = intr = self._intrinsics(frame)
             cal = self.opts.calibration
-            if cal is not None and cal.has_distortion:
-                points = self._undistort(points, cal.camera_matrix, cal.dist_coeffs)
-            fx, fy, cx, cy = self._intrinsics(frame)
-            try:
-                feats = compute_features(points, roll, pitch, fx=fx, fy=fy, cx=cx, cy=cy,
-                                         focal_length=sc.camera.focal_length, epsilon_d=self.eps_d,
-                                         R_BC=self.R_BC, previous_psi=self.prev_psi)
-            except (ValueError, FrameError) as exc:
-                self.summary.feature_errors += 1
-                log.warning("frame %d: features rejected (%d so far): %s", frame.seq, self.summary.feature_errors, exc)
+            distorted = cal is not None and cal.has_distortion
+            if det.count == 4:
+                points = det.centres_px   # all four: the POIs are the detected centres, as measured
+                if distorted:
+                    points = self._undistort(points, cal.camera_matrix, cal.dist_coeffs)
+            else:
+                points = None
+            corners = det.corners_px
+            if distorted:
+                corners = self._undistort(corners.reshape(-1, 2), cal.camera_matrix,
+                                          cal.dist_coeffs).reshape(-1, 4, 2)
+            # The board pose from whichever markers were seen (docs/reproduction.md §7); with fewer
+            # than four it reconstructs the missing POIs, inside the image or not.
+            pose = bp.estimate_pose(det.ids, corners, self.layout, roll, pitch, intr, self.R_BC)
+            if points is None and pose is not None:
+                points = bp.project_pois(pose, self.layout, roll, pitch, intr, self.R_BC)
+            if points is not None:
+                feats = self._features(frame, points, roll, pitch, intr)
+        st.lap("features")
+        # The target search (companion.target_search): runs while the engage machine tracks.
+        engaged = self.engage.phase is eng.Phase.TRACKING
+        veh = None
+        if engaged or pose is not None:
+            self._velocity_at(t)   # waits for the frame's LOCAL_POSITION_NED on the autopilot clock
+            veh = self.position.at(t, max_gap_s=0.1)
+        board = bp.to_ned(pose, veh, yaw) if (pose is not None and feats is not None and veh is not None) else None
+        self.search, sout = ts.search_step(self.search, ts.Inputs(t, engaged, board), self.search_params)
+        if feats is None and sout.predicted is not None and att is not None and veh is not None:
+            intr = self._intrinsics(frame)
+            pts = bp.project_pois(bp.from_ned(sout.predicted, veh, yaw), self.layout, roll, pitch, intr, self.R_BC)
+            if pts is not None:
+                feats = self._features(frame, pts, roll, pitch, intr)
+                predicted = feats is not None
         motion = self._motion(frame, t, feats, yaw, psi_dot) if feats is not None else None
         st.lap("features_motion")
-        return Measurement(frame, t, dt, roll, pitch, yaw, psi_dot, det.count, feats, motion)
+        return Measurement(frame, t, dt, roll, pitch, yaw, psi_dot, det.count, feats, motion, predicted,
+                           sout.h_ref, sout.messages)
+
+    def _features(self, frame: Frame, points: np.ndarray, roll: float, pitch: float,
+                  intr: tuple[float, float, float, float]) -> Features | None:
+        fx, fy, cx, cy = intr
+        try:
+            return compute_features(points, roll, pitch, fx=fx, fy=fy, cx=cx, cy=cy,
+                                    focal_length=self.sc.camera.focal_length, epsilon_d=self.eps_d,
+                                    R_BC=self.R_BC, previous_psi=self.prev_psi)
+        except (ValueError, FrameError) as exc:
+            self.summary.feature_errors += 1
+            log.warning("frame %d: features rejected (%d so far): %s", frame.seq, self.summary.feature_errors, exc)
+            return None
 
     def _motion(self, frame: Frame, t: float, feats: Features, yaw: float, psi_dot: float) -> RelativeMotion | None:
         sc = self.sc
@@ -360,6 +412,8 @@ class Companion:
                 log.info("t=%.3f s: waiting for %s", t, dec.waiting_for)
             self.waiting_for = dec.waiting_for
 
+        if m.search_messages:
+            dec = replace(dec, messages=dec.messages + m.search_messages)
         if dec.reset_controller:
             self.outer_state = initial_outer_state(sc.outer)
         self.zeta_ddot_model = None  # used by measure() for this frame; set again only by a law output
@@ -367,7 +421,10 @@ class Companion:
         out = None
         if dec.setpoint is eng.SetpointKind.TRACK and m.target_visible:
             try:
-                out, self.outer_state = outer_loop(m.features.zeta, m.motion, self.outer_state, sc.outer, sc.vehicle,
+                zeta = m.features.zeta
+                if math.isfinite(m.h_ref) and m.h_ref != sc.outer.z_d:
+                    zeta = ts.scaled_zeta(zeta, sc.outer.z_d, m.h_ref)   # searching higher, or back down
+                out, self.outer_state = outer_loop(zeta, m.motion, self.outer_state, sc.outer, sc.vehicle,
                                                    m.roll, m.pitch, m.dt)
                 self.zeta_ddot_model = tuple(-x for x in out.e_ddot_cmd)
                 sp, _limited = limit_setpoint(out.setpoint, sc.companion, sc.vehicle)
@@ -427,7 +484,8 @@ class Companion:
         sp, feats, out = cmd.setpoint, m.features, cmd.law
         v: dict[str, float] = {"t": m.t, "markers_seen": m.markers, "proc_ms": proc_ms, "thrust": sp.thrust_n,
                                "roll_d": sp.roll_rad, "pitch_d": sp.pitch_rad, "yaw_d": sp.yaw_rad,
-                               "state": self.engage.index}
+                               "state": self.engage.index, "search": self.search.stage.index,
+                               "h_ref": m.h_ref, "pois_predicted": float(m.predicted)}
         if feats is not None:
             for i, (u, n) in enumerate(feats.points_virtual[:4], start=1):
                 v[f"u{i}"], v[f"n{i}"] = u, n

@@ -238,12 +238,23 @@ class CompanionParams:
                              doc="normalised hover thrust for the hover mapping (MPC_THR_HOVER)")
     tilt_max: float = _f(0.5, "rad", 0.0, 1.5, lo_open=True, doc="safety limit on roll and pitch")
     engage_after: float = _f(1.2, "s", 0.0, 60.0, doc="frame time of streaming before offboard is requested (PX4 wants > 1 s of stream)")
-    lost_keep: float = _f(0.3, "s", 0.0, 60.0, doc="keep the last setpoint this long without 4 markers")
+    lost_keep: float = _f(0.3, "s", 0.0, 60.0, doc="keep the last setpoint this long without target (no marker, search over)")
     lost_hold: float = _f(3.0, "s", 0.0, 600.0, doc="after this long lost, ask the autopilot for hold")
     estimator_bandwidth: float = _f(10.0, "rad/s", 0.0, 100.0, lo_open=True,
                                     doc="relative-motion estimator filter bandwidth (estimate mode)")
     reengage_max: int = _f(3, "-", 0, 100, doc="re-engagements after an autopilot link outage per run "
                                                 "(vehicle found in hold when the link is back)")
+    search_predict: float = _f(1.5, "s", 0.0, 60.0, doc="no marker seen: servo on the predicted target this long "
+                                                        "(0 = no prediction)")
+    search_alt: float = _f(4.0, "m", 0.5, 100.0, doc="then climb to this height above the target to search "
+                                                     "(PX4 PLD_SRCH_ALT)")
+    search_alt_step: float = _f(1.5, "m", 0.0, 50.0, doc="each further attempt this much higher "
+                                                        "(ArduPilot AC_PrecLand: 1.5 m)")
+    search_timeout: float = _f(10.0, "s", 0.1, 600.0, doc="length of one search attempt (PX4 PLD_SRCH_TOUT)")
+    search_max: int = _f(3, "-", 0, 100, doc="search attempts before giving up to the lost chain "
+                                             "(PX4 PLD_MAX_SRCH; 0 = no search)")
+    search_climb_rate: float = _f(1.0, "m/s", 0.05, 10.0, doc="rate of the height reference to and from the "
+                                                              "search height")
 
 
 @dataclass(frozen=True)

@@ -119,6 +119,7 @@ IBVS = ArrayLayout(10, "IBVS", (
     ("thrust", "N"), ("roll_d", "rad"), ("pitch_d", "rad"), ("yaw_d", "rad"),
     ("kappa_x", "m/s"), ("kappa_y", "m/s"), ("kappa_z", "m/s"), ("kappa_psi", "rad/s"),
     ("state", "enum"),
+    ("search", "enum"), ("h_ref", "m"), ("pois_predicted", "bool"),
 ))
 
 LAYOUTS = {layout.array_id: layout for layout in (TRUTH, IBVS)}
@@ -126,6 +127,9 @@ LAYOUTS = {layout.array_id: layout for layout in (TRUTH, IBVS)}
 # Companion state enum carried in IBVS.state.
 COMPANION_STATES = ("waiting", "streaming", "engaging", "tracking", "lost_keep", "lost_hover",
                     "lost_hold", "dry_run", "pilot", "aborted")
+
+# Target-search stage carried in IBVS.search (companion.target_search).
+SEARCH_STAGES = ("idle", "tracking", "predict", "search", "gave_up")
 
 # ------------------------------------------------------------------------------------------
 # zenoh

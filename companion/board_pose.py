@@ -1,0 +1,168 @@
+"""Board pose from any subset of its markers, and the four points of interest it implies (pure numpy).
+
+The board layout is known (``target`` section of the scenario; the same geometry as
+:mod:`sim.target`): marker centres in ``marker_ids`` order front-left (+a/2, -b/2), front-right
+(+a/2, +b/2), rear-right (-a/2, +b/2), rear-left (-a/2, -b/2) of the board frame (x along the
+board heading, y right, z down), each marker a square of side ``marker_size`` whose OpenCV corner
+order (top-left, top-right, bottom-right, bottom-left) is (+h, -h), (+h, +h), (-h, +h), (-h, -h)
+around its centre, h = marker_size / 2.
+
+Pose model. The board lies on level ground, so in the *level frame* L of the vehicle (yaw of the
+vehicle, roll = pitch = 0: x forward, y right, z down; the virtual frame of Eq. (11)-(13)) its
+plane is z_L = d (the depth below the camera) and a board point b = (b_x, b_y) sits at
+
+    P_L = (c_x + R(psi_rel) b, d),
+
+with c = (c_x, c_y) the board centre and psi_rel the board heading relative to the vehicle. The
+vehicle attitude (roll, pitch from ATTITUDE) fixes the plane's normal in the camera, which is
+what resolves the two-fold planar ambiguity that a single small marker leaves to a
+perspective-n-point solver (IPPE's two solutions differ exactly in the plane normal): with the
+normal known, the corners' level-frame rays q = (r_x / r_z, r_y / r_z) are a similarity of the
+board coordinates, q = (R(psi_rel) b + c) / d, linear in (cos psi_rel / d, sin psi_rel / d,
+c_x / d, c_y / d). One fully detected marker (4 corners) determines it; more markers refine it
+by least squares. No iteration, no ambiguity, ~20 us.
+
+From the pose, the four POIs (marker centres) are projected back into the camera, inside the
+image or not (:func:`project_pois`), so the features of Eq. (11)-(16) run unchanged on them.
+
+A pose in NED (:class:`BoardPoseNed`) is the level-frame pose placed at the vehicle's
+LOCAL_POSITION_NED and yaw; the same projection of a *predicted* NED pose gives the POIs the
+target search (:mod:`companion.target_search`) servoes on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightcore.frames import rot_x, rot_y, wrap_angle
+
+#: A fit whose corners miss their model by more than this RMS [level-frame rad] is rejected
+#: (a wrong id or a marker from another board); 0.01 rad is ~5 px at the paper's camera.
+MAX_RMS_RAD = 0.01
+
+
+@dataclass(frozen=True)
+class BoardLayout:
+    """Board geometry [m]: marker ids (order of the POIs), centres (4, 2), corners (4, 4, 2)."""
+
+    marker_ids: tuple[int, ...]
+    centres: np.ndarray
+    corners: np.ndarray
+
+    @staticmethod
+    def from_target(target) -> "BoardLayout":
+        """The layout of a :class:`flightcore.config.TargetParams`."""
+        ha, hb = 0.5 * target.board_length, 0.5 * target.board_width
+        centres = np.array([[ha, -hb], [ha, hb], [-ha, hb], [-ha, -hb]], dtype=float)
+        h = 0.5 * target.marker_size
+        offs = np.array([[h, -h], [h, h], [-h, h], [-h, -h]], dtype=float)
+        return BoardLayout(tuple(int(i) for i in target.marker_ids), centres, centres[:, None, :] + offs[None, :, :])
+
+
+@dataclass(frozen=True)
+class BoardPose:
+    """Board pose in the vehicle's level frame: centre (c_x, c_y) [m], depth d [m], heading psi_rel [rad].
+
+    rms : fit residual [level-frame rad]; markers : how many markers it came from.
+    """
+
+    c_x: float
+    c_y: float
+    depth: float
+    psi_rel: float
+    rms: float = 0.0
+    markers: int = 0
+
+
+@dataclass(frozen=True)
+class BoardPoseNed:
+    """Board pose in NED: centre (n, e, d) [m] and heading [rad]."""
+
+    n: float
+    e: float
+    d: float
+    yaw: float
+
+
+def level_rotation(roll: float, pitch: float, R_BC: np.ndarray | None) -> np.ndarray:
+    """R_LC: camera vectors -> level frame, (3, 3) = R_y(pitch) R_x(roll) R_BC (Eq. (12))."""
+    R = rot_y(pitch) @ rot_x(roll)
+    return R if R_BC is None else R @ np.asarray(R_BC, dtype=float)
+
+
+def estimate_pose(ids: tuple[int, ...], corners_px: np.ndarray, layout: BoardLayout, roll: float, pitch: float,
+                  intrinsics: tuple[float, float, float, float], R_BC: np.ndarray | None = None) -> BoardPose | None:
+    """Board pose from the detected markers (ids (N,), undistorted corners (N, 4, 2) px, OpenCV order).
+
+    None without a usable marker, when a corner ray points above the horizon, or when the fit
+    residual exceeds MAX_RMS_RAD.
+    """
+    index = {mid: k for k, mid in enumerate(layout.marker_ids)}
+    rows = [index[m] for m in ids if m in index]
+    keep = [k for k, m in enumerate(ids) if m in index]
+    if not rows:
+        return None
+    px = np.asarray(corners_px, dtype=float).reshape(-1, 4, 2)[keep].reshape(-1, 2)
+    board = layout.corners[rows].reshape(-1, 2)
+    fx, fy, cx, cy = intrinsics
+    rays_c = np.column_stack([(px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy, np.ones(len(px))])
+    rays_l = rays_c @ level_rotation(roll, pitch, R_BC).T
+    if np.any(rays_l[:, 2] <= 1e-6):
+        return None
+    q = rays_l[:, :2] / rays_l[:, 2:3]
+    # q_x = a b_x - s b_y + t_x ; q_y = s b_x + a b_y + t_y
+    n = len(board)
+    A = np.zeros((2 * n, 4))
+    A[0::2, 0], A[0::2, 1], A[0::2, 2] = board[:, 0], -board[:, 1], 1.0
+    A[1::2, 0], A[1::2, 1], A[1::2, 3] = board[:, 1], board[:, 0], 1.0
+    y = q.reshape(-1)
+    sol, *_ = np.linalg.lstsq(A, y, rcond=None)
+    a, s, tx, ty = (float(v) for v in sol)
+    scale = math.hypot(a, s)
+    if not scale > 0.0 or not math.isfinite(scale):
+        return None
+    rms = float(np.sqrt(np.mean((A @ sol - y) ** 2)))
+    if rms > MAX_RMS_RAD:
+        return None
+    d = 1.0 / scale
+    return BoardPose(tx * d, ty * d, d, math.atan2(s, a), rms, len(rows))
+
+
+def board_points_level(pose: BoardPose, points_board: np.ndarray) -> np.ndarray:
+    """Board points (N, 2) -> level-frame positions (N, 3) [m]."""
+    c, s = math.cos(pose.psi_rel), math.sin(pose.psi_rel)
+    b = np.asarray(points_board, dtype=float).reshape(-1, 2)
+    out = np.empty((len(b), 3))
+    out[:, 0] = pose.c_x + c * b[:, 0] - s * b[:, 1]
+    out[:, 1] = pose.c_y + s * b[:, 0] + c * b[:, 1]
+    out[:, 2] = pose.depth
+    return out
+
+
+def project_pois(pose: BoardPose, layout: BoardLayout, roll: float, pitch: float,
+                 intrinsics: tuple[float, float, float, float], R_BC: np.ndarray | None = None) -> np.ndarray | None:
+    """Pixels (4, 2) of the four POIs (marker centres, marker order) implied by ``pose``, inside the
+    image or not; None when one lies at or behind the camera."""
+    p_l = board_points_level(pose, layout.centres)
+    p_c = p_l @ level_rotation(roll, pitch, R_BC)  # R_LC^T applied to rows
+    if np.any(p_c[:, 2] <= 1e-6):
+        return None
+    fx, fy, cx, cy = intrinsics
+    return np.column_stack([cx + fx * p_c[:, 0] / p_c[:, 2], cy + fy * p_c[:, 1] / p_c[:, 2]])
+
+
+def to_ned(pose: BoardPose, vehicle_ned: tuple[float, float, float], yaw: float) -> BoardPoseNed:
+    """Level-frame pose + vehicle position (LOCAL_POSITION_NED) [m] and yaw [rad] -> NED pose."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return BoardPoseNed(vehicle_ned[0] + c * pose.c_x - s * pose.c_y, vehicle_ned[1] + s * pose.c_x + c * pose.c_y,
+                        vehicle_ned[2] + pose.depth, wrap_angle(yaw + pose.psi_rel))
+
+
+def from_ned(board: BoardPoseNed, vehicle_ned: tuple[float, float, float], yaw: float) -> BoardPose:
+    """Inverse of :func:`to_ned`: the level-frame pose of an NED board seen from the vehicle."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    dn, de = board.n - vehicle_ned[0], board.e - vehicle_ned[1]
+    return BoardPose(c * dn + s * de, -s * dn + c * de, board.d - vehicle_ned[2], wrap_angle(board.yaw - yaw))
