@@ -13,7 +13,13 @@ Definitions (SI):
 * ``offboard_time_s``: Σ Δt over truth samples with ``offboard`` = 1 (left rectangle rule);
   without truth, wall time between vehicle HEARTBEATs in PX4 OFFBOARD / ArduPilot GUIDED(_NOGPS).
 * ``fov_retention``: fraction of truth samples from the first offboard sample on with
-  ``all_in_view`` = 1.
+  ``all_in_view`` = 1 (all four markers fully in the image).
+* ``target_in_view``: fraction of truth samples from the first offboard sample on with
+  ``markers_in_view`` >= 1 (at least one marker fully in the image: enough to track,
+  docs/reproduction.md §7).
+* ``target_losses``: the spans from the first offboard sample on with ``markers_in_view`` = 0, as
+  ``[{"lost_s": first sample without a marker, "found_s": first sample with one again, or null
+  when the log ends first}, ...]`` (simulation time), in order; ``[]`` when the target never left.
 * ``xy_converge_time_s`` / ``altitude_converge_time_s``: from the first offboard sample to the
   first sample after which, until the wind starts, the horizontal vehicle–target distance stays
   ≤ 0.15 m / the altitude error |(target_d − pos_d) − z_d| stays ≤ 0.10 m; None if never.
@@ -48,7 +54,8 @@ CALM_START_S = 5.0           # calm window starts after the initial transient
 XY_TOLERANCE_M = 0.15
 ALTITUDE_TOLERANCE_M = 0.10
 WINDOWS = ("calm", "wind", "after")
-METRIC_KEYS = ("duration_s", "rtf", "crashed", "offboard_time_s", "fov_retention",
+METRIC_KEYS = ("duration_s", "rtf", "crashed", "offboard_time_s", "fov_retention", "target_in_view",
+               "target_losses",
                "xy_converge_time_s", "altitude_converge_time_s", "xy_err_rms_m", "yaw_err_max_rad",
                "thrust_max_n", "torque_max_nm", "thrust_sat_frac", "torque_sat_frac",
                "setpoint_latency_ms")
@@ -257,7 +264,8 @@ def _with_truth(truth: Table, win: Windows, out: dict, why: dict) -> None:
     t0 = float(t[first_off[0]]) if first_off.size else None
 
     if t0 is None:
-        for key in ("fov_retention", "xy_converge_time_s", "altitude_converge_time_s"):
+        for key in ("fov_retention", "target_in_view", "target_losses", "xy_converge_time_s",
+                    "altitude_converge_time_s"):
             why[key] = "the vehicle never entered offboard"
     else:
         from_off = t >= t0
@@ -265,6 +273,12 @@ def _with_truth(truth: Table, win: Windows, out: dict, why: dict) -> None:
             out["fov_retention"] = float(np.mean(np.nan_to_num(truth["all_in_view"][from_off]) > 0.5))
         else:
             why["fov_retention"] = "truth has no 'all_in_view' values"
+        if truth.has("markers_in_view"):
+            any_in = np.nan_to_num(truth["markers_in_view"][from_off]) >= 0.5
+            out["target_in_view"] = float(np.mean(any_in))
+            out["target_losses"] = target_losses(t[from_off], any_in)
+        else:
+            why["target_in_view"] = why["target_losses"] = "truth has no 'markers_in_view' values"
 
     xy = np.hypot(truth["pos_n"] - truth["target_pos_n"], truth["pos_e"] - truth["target_pos_e"])
     alt_err = (truth["target_pos_d"] - truth["pos_d"]) - win.z_d
@@ -336,6 +350,22 @@ def _with_truth(truth: Table, win: Windows, out: dict, why: dict) -> None:
     else:
         why["setpoint_latency_ms.median"] = why["setpoint_latency_ms.p99"] = \
             "no setpoint reached the plant (truth setpoint_latency_ms all NaN)"
+
+
+def target_losses(t: np.ndarray, in_view: np.ndarray) -> list[dict]:
+    """Spans of samples with ``in_view`` False: [{"lost_s": t of the first such sample, "found_s":
+    t of the next sample in view, or None}, ...] (t (N,) [s], in_view (N,) bool)."""
+    out: list[dict] = []
+    lost = None
+    for ti, ok in zip(t.tolist(), in_view.tolist()):
+        if not ok and lost is None:
+            lost = ti
+        elif ok and lost is not None:
+            out.append({"lost_s": float(lost), "found_s": float(ti)})
+            lost = None
+    if lost is not None:
+        out.append({"lost_s": float(lost), "found_s": None})
+    return out
 
 
 def _window_bounds(win: Windows, t_last: float) -> dict[str, tuple[float | None, float | None, bool]]:

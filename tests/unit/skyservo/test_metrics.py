@@ -202,3 +202,38 @@ def test_rtf_excludes_the_start_up_wait_after_the_first_sample(lb, tlog_builder,
         tlog_builder.add_truth(lb.wall(k), k * 20000, lb.truth_values(k))
     m = compute_metrics(tlog_builder.write(tmp_path / "startup.tlog"))
     assert m["rtf"] == pytest.approx(2.0)
+
+
+def _visibility_flight(tmp_path, lb, markers):
+    """The scripted truth (offboard from k = 100) with markers_in_view = markers(k), all_in_view =
+    (markers(k) == 4)."""
+    b = lb.TlogBuilder()
+    for k in range(lb.N + 1):
+        v = lb.truth_values(k)
+        v["markers_in_view"] = markers(k)
+        v["all_in_view"] = float(markers(k) == 4)
+        b.add_truth(lb.wall(k), k * 20000, v)
+    return b.write(tmp_path / "vis.tlog")
+
+
+def test_target_in_view_and_losses_from_the_marker_count(tmp_path, lb):
+    # k < 100 before offboard (never counted); 0 markers at k = 300..324 (found at k = 325, 6.5 s)
+    # and from k = 1480 to the end (never found); 1..3 markers elsewhere in 200..260.
+    def markers(k):
+        if 300 <= k < 325 or k >= 1480 or k < 50:
+            return 0
+        if 200 <= k < 260:
+            return 1 + k % 3
+        return 4
+    m = compute_metrics(_visibility_flight(tmp_path, lb, markers), lb.scripted_scenario())
+    n = lb.N + 1 - 100                                       # samples from the first offboard one
+    assert m["target_in_view"] == pytest.approx((n - 25 - 21) / n, rel=1e-12)
+    assert m["fov_retention"] == pytest.approx((n - 25 - 21 - 60) / n, rel=1e-12)
+    assert m["target_losses"] == [{"lost_s": pytest.approx(6.0, abs=1e-6), "found_s": pytest.approx(6.5, abs=1e-6)},
+                                  {"lost_s": pytest.approx(29.6, abs=1e-6), "found_s": None}]
+    assert "target_in_view" not in m["unavailable"] and "target_losses" not in m["unavailable"]
+
+
+def test_a_target_that_never_leaves_has_no_losses(tmp_path, lb):
+    m = compute_metrics(_visibility_flight(tmp_path, lb, lambda k: 2), lb.scripted_scenario())
+    assert m["target_in_view"] == 1.0 and m["target_losses"] == [] and m["fov_retention"] == 0.0
