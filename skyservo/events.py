@@ -5,12 +5,15 @@ Sources (pure functions of the records and the :class:`skyservo.series.LogSeries
 
 * simulation truth (``wire.TRUTH``, sim time): ``offboard`` 0 -> 1 / 1 -> 0 (offboard engaged /
   left), ``all_in_view`` 1 -> 0 / 0 -> 1 (target lost / found: not every marker geometrically in
-  the image, the same test as the metric ``fov_retention``), ``wind_gate`` 0 -> 1 / 1 -> 0
+  the image, the same test as the metric ``fov_retention``), ``markers_in_view`` >= 1 -> 0 / 0 -> >= 1
+  (target out of view / back in view: not a single marker fully in the image, the spans of the
+  metric ``target_losses``), ``wind_gate`` 0 -> 1 / 1 -> 0
   (wind window start / end), ``crashed`` 0 -> 1;
 * the vehicle's HEARTBEATs (wall time): mode changes, arming;
 * STATUSTEXT (wall time): messages of severity WARNING or worse are failsafe events, the others
   are kept as ``STATUSTEXT``;
-* the companion's IBVS ``state`` (sim time): phase changes (``wire.COMPANION_STATES``).
+* the companion's IBVS ``state`` (sim time): phase changes (``wire.COMPANION_STATES``), and its
+  ``search`` signal: target-search stage changes (``wire.SEARCH_STAGES``, companion.target_search).
 
 Every event carries the tlog record time (wall clock of the log, s since the epoch) and, where the
 log has simulation truth, the simulation time; wall-clock events are mapped onto simulation
@@ -46,11 +49,14 @@ class EventKind(enum.Enum):
     FAILSAFE = "failsafe"
     STATUSTEXT = "statustext"
     PHASE = "companion phase"
+    OUT_OF_VIEW = "target out of view"
+    BACK_IN_VIEW = "target back in view"
+    SEARCH = "search stage"
 
 
 #: Kinds drawn as markers on the report's time plots (mode changes and plain texts are in the table).
 PLOTTED = (EventKind.OFFBOARD_ENGAGED, EventKind.OFFBOARD_LEFT, EventKind.TARGET_LOST, EventKind.TARGET_FOUND,
-           EventKind.FAILSAFE, EventKind.CRASH)
+           EventKind.FAILSAFE, EventKind.CRASH, EventKind.OUT_OF_VIEW, EventKind.BACK_IN_VIEW)
 
 
 @dataclass(frozen=True)
@@ -118,6 +124,14 @@ def flight_events(series: LogSeries, texts: Iterable[StatusText] = ()) -> list[E
                 kind = up if rising else down
                 if kind is not None:
                     out.append(Event(kind, float(tr.wall[i]), float(tr.t[i])))
+        if "markers_in_view" in tr:
+            n = tr["markers_in_view"]
+            ok = np.flatnonzero(np.isfinite(n))
+            seen = n[ok] >= 0.5
+            for j in np.flatnonzero(seen[1:] != seen[:-1]) + 1:
+                i = int(ok[j])
+                out.append(Event(EventKind.BACK_IN_VIEW if seen[j] else EventKind.OUT_OF_VIEW,
+                                 float(tr.wall[i]), float(tr.t[i])))
     ib = series.ibvs
     if ib is not None and ib.wall is not None and "state" in ib:
         st = ib["state"]
@@ -128,6 +142,15 @@ def flight_events(series: LogSeries, texts: Iterable[StatusText] = ()) -> list[E
                 name = wire.COMPANION_STATES[s] if 0 <= s < len(wire.COMPANION_STATES) else f"state {s}"
                 out.append(Event(EventKind.PHASE, float(ib.wall[i]), float(ib.t[i]), name))
                 prev = s
+    if ib is not None and ib.wall is not None and "search" in ib:
+        st = ib["search"]
+        prev = None
+        for i in np.flatnonzero(np.isfinite(st)):
+            s = int(st[i])
+            if s != prev and prev is not None:
+                name = wire.SEARCH_STAGES[s] if 0 <= s < len(wire.SEARCH_STAGES) else f"stage {s}"
+                out.append(Event(EventKind.SEARCH, float(ib.wall[i]), float(ib.t[i]), name))
+            prev = s
     prev_mode, prev_armed = None, None
     for hb in series.heartbeats:
         mode, armed = hb.mode, hb.armed

@@ -268,6 +268,10 @@ def _sim_events(series: LogSeries) -> list[dict]:
     if truth.has("all_in_view"):
         for ti, on in _transitions(truth.t, np.nan_to_num(truth["all_in_view"]) > 0.5):
             events.append({"t_sim_s": ti, "event": "all markers in view" if on else "marker(s) out of view"})
+    if truth.has("markers_in_view"):
+        for ti, on in _transitions(truth.t, np.nan_to_num(truth["markers_in_view"]) >= 0.5)[1:]:  # changes only
+            events.append({"t_sim_s": ti, "event": "target back in view (a marker)" if on
+                           else "target out of view (no marker)"})
     if truth.has("crashed"):
         hit = np.flatnonzero(np.nan_to_num(truth["crashed"]) > 0.5)
         if hit.size:
@@ -407,12 +411,25 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def format_losses(losses: list[dict]) -> str:
+    """'none' or 'lost 22.38 s -> found 23.24 s (0.86 s); lost 70.1 s -> never' (metric target_losses)."""
+    if not losses:
+        return "none"
+    parts = []
+    for e in losses:
+        lost, found = e["lost_s"], e["found_s"]
+        parts.append(f"lost {lost:.2f} s -> " + ("never" if found is None else f"found {found:.2f} s ({found - lost:.2f} s)"))
+    return "; ".join(parts)
+
+
 def _metric_lines(m: dict, lines: list[str], indent: str) -> None:
     for k, v in m.items():
         if k == "unavailable":
             continue
         if isinstance(v, dict):
             v = ", ".join(f"{sk} {_fmt(sv)}" for sk, sv in v.items())
+        elif k == "target_losses" and isinstance(v, list):
+            v = format_losses(v)
         else:
             v = _fmt(v)
         lines.append(f"{indent}{k:<26} {v}")

@@ -113,6 +113,8 @@ _EVENT_STYLE = {
     EventKind.TARGET_FOUND: ("tab:cyan", ":"),
     EventKind.FAILSAFE: ("darkorange", "--"),
     EventKind.CRASH: ("black", "-"),
+    EventKind.OUT_OF_VIEW: ("tab:purple", "--"),
+    EventKind.BACK_IN_VIEW: ("tab:olive", "--"),
 }
 
 
@@ -557,6 +559,9 @@ def _flat_metrics(m: dict) -> list[tuple[str, object]]:
 def _cell(v: object) -> str:
     if v is None:
         return "—"
+    if isinstance(v, list):   # target_losses
+        from skyservo.inspect import format_losses
+        return html.escape(format_losses(v))
     if isinstance(v, bool):
         return "yes" if v else "no"
     if isinstance(v, float):
@@ -572,6 +577,10 @@ METRIC_TEXT = {
     "offboard_time_s": "time the companion was in control (PX4 OFFBOARD / ArduPilot GUIDED)",
     "fov_retention": "share of the time, from engagement on, with all four markers in the camera image "
                      "(1 = the target never left the view)",
+    "target_in_view": "share of the time, from engagement on, with at least one marker fully in the image "
+                      "(enough to track: the board pose from any subset of markers)",
+    "target_losses": "spans with not a single marker in the image: when the target left the view and when it "
+                     "was back (never = the flight ended first)",
     "xy_converge_time_s": "time from engagement until the vehicle stays within 0.15 m of the target "
                           "horizontally (until the wind starts); the paper claims < 5 s",
     "altitude_converge_time_s": "time from engagement until the height above the target stays within 0.10 m "

@@ -290,3 +290,37 @@ def test_inspect_shows_the_failsafes_and_the_verdict_of_run(lb, tmp_path, capsys
     assert insp.main(_args(path, json_out=True)) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["verdict"] == "failsafe" and out["failsafes"][0]["kind"] == "offboard_lost"
+
+
+def test_losses_and_search_stages_are_shown(tmp_path, lb):
+    """Truth without a marker in view 6.0-6.5 s and from 29.6 s on; the companion's IBVS search
+    signal predicts at 6.0 s, searches at 6.3 s and tracks again at 6.5 s."""
+    from flightcore import wire
+    from skyservo.events import EventKind, flight_events
+    from skyservo.series import extract_series
+
+    b = lb.TlogBuilder()
+    for k in range(lb.N + 1):
+        v = lb.truth_values(k)
+        v["markers_in_view"] = 0 if (300 <= k < 325 or k >= 1480) else 4
+        v["all_in_view"] = float(v["markers_in_view"] == 4)
+        b.add_truth(lb.wall(k), k * 20000, v)
+        iv = lb.ibvs_values(k)
+        iv["search"] = wire.SEARCH_STAGES.index("predict" if 300 <= k < 315 else "search" if 315 <= k < 325
+                                                else "tracking")
+        b.add(lb.wall(k), mavlink.MAVLink_debug_float_array_message(k * 20000, wire.IBVS.name.encode(),
+                                                                    wire.IBVS.array_id, wire.IBVS.pack(iv)),
+              compid=wire.COMPANION_COMPID)
+    path = b.write(tmp_path / "loss.tlog")
+    s = insp.summarize(read_tlog(path))
+    ev = [(round(e["t_sim_s"], 6), e["event"]) for e in s["sim_events"] if "target" in e["event"]]
+    assert ev == [(6.0, "target out of view (no marker)"), (6.5, "target back in view (a marker)"),
+                  (29.6, "target out of view (no marker)")]
+    text = insp.format_summary(s)
+    assert "lost 6.00 s -> found 6.50 s (0.50 s); lost 29.60 s -> never" in text
+    events = flight_events(extract_series(read_tlog(path)))
+    got = [(e.kind, round(e.t_sim, 6), e.detail) for e in events
+           if e.kind in (EventKind.OUT_OF_VIEW, EventKind.BACK_IN_VIEW, EventKind.SEARCH)]
+    assert got == [(EventKind.OUT_OF_VIEW, 6.0, ""), (EventKind.SEARCH, 6.0, "predict"),
+                   (EventKind.SEARCH, 6.3, "search"), (EventKind.BACK_IN_VIEW, 6.5, ""),
+                   (EventKind.SEARCH, 6.5, "tracking"), (EventKind.OUT_OF_VIEW, 29.6, "")]
