@@ -20,7 +20,7 @@ perspective-n-point solver (IPPE's two solutions differ exactly in the plane nor
 normal known, the corners' level-frame rays q = (r_x / r_z, r_y / r_z) are a similarity of the
 board coordinates, q = (R(psi_rel) b + c) / d, linear in (cos psi_rel / d, sin psi_rel / d,
 c_x / d, c_y / d). One fully detected marker (4 corners) determines it; more markers refine it
-by least squares. No iteration, no ambiguity, ~20 us.
+by least squares (closed form on centred coordinates). No iteration, no ambiguity.
 
 From the pose, the four POIs (marker centres) are projected back into the camera, inside the
 image or not (:func:`project_pois`), so the features of Eq. (11)-(16) run unchanged on them.
@@ -101,34 +101,49 @@ def estimate_pose(ids: tuple[int, ...], corners_px: np.ndarray, layout: BoardLay
     residual exceeds MAX_RMS_RAD.
     """
     index = {mid: k for k, mid in enumerate(layout.marker_ids)}
-    rows = [index[m] for m in ids if m in index]
-    keep = [k for k, m in enumerate(ids) if m in index]
+    rows = [(k, index[m]) for k, m in enumerate(ids) if m in index]
     if not rows:
         return None
-    px = np.asarray(corners_px, dtype=float).reshape(-1, 4, 2)[keep].reshape(-1, 2)
-    board = layout.corners[rows].reshape(-1, 2)
     fx, fy, cx, cy = intrinsics
-    rays_c = np.column_stack([(px[:, 0] - cx) / fx, (px[:, 1] - cy) / fy, np.ones(len(px))])
-    rays_l = rays_c @ level_rotation(roll, pitch, R_BC).T
-    if np.any(rays_l[:, 2] <= 1e-6):
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = level_rotation(roll, pitch, R_BC).tolist()
+    px = np.asarray(corners_px, dtype=float).reshape(-1, 4, 2).tolist()
+    board = layout.corners.tolist()
+    bs, qs = [], []
+    for k, j in rows:   # plain floats: 4-16 corners, ~10x faster than the numpy form
+        for (col, row), b in zip(px[k], board[j]):
+            x, y = (col - cx) / fx, (row - cy) / fy
+            lz = r20 * x + r21 * y + r22
+            if lz <= 1e-6:
+                return None
+            qs.append(((r00 * x + r01 * y + r02) / lz, (r10 * x + r11 * y + r12) / lz))
+            bs.append(b)
+    # Least-squares similarity q = [[a, -s], [s, a]] b + t: closed form on centred coordinates.
+    n = len(bs)
+    mbx = sum(b[0] for b in bs) / n
+    mby = sum(b[1] for b in bs) / n
+    mqx = sum(q[0] for q in qs) / n
+    mqy = sum(q[1] for q in qs) / n
+    sbb = sab = ssb = 0.0
+    for (bx, by), (qx, qy) in zip(bs, qs):
+        bx, by, qx, qy = bx - mbx, by - mby, qx - mqx, qy - mqy
+        sbb += bx * bx + by * by
+        sab += bx * qx + by * qy
+        ssb += bx * qy - by * qx
+    if not sbb > 0.0:
         return None
-    q = rays_l[:, :2] / rays_l[:, 2:3]
-    # q_x = a b_x - s b_y + t_x ; q_y = s b_x + a b_y + t_y
-    n = len(board)
-    A = np.zeros((2 * n, 4))
-    A[0::2, 0], A[0::2, 1], A[0::2, 2] = board[:, 0], -board[:, 1], 1.0
-    A[1::2, 0], A[1::2, 1], A[1::2, 3] = board[:, 1], board[:, 0], 1.0
-    y = q.reshape(-1)
-    sol, *_ = np.linalg.lstsq(A, y, rcond=None)
-    a, s, tx, ty = (float(v) for v in sol)
-    scale = math.hypot(a, s)
+    a, sn = sab / sbb, ssb / sbb
+    tx, ty = mqx - (a * mbx - sn * mby), mqy - (sn * mbx + a * mby)
+    scale = math.hypot(a, sn)
     if not scale > 0.0 or not math.isfinite(scale):
         return None
-    rms = float(np.sqrt(np.mean((A @ sol - y) ** 2)))
+    res = 0.0
+    for (bx, by), (qx, qy) in zip(bs, qs):
+        res += (a * bx - sn * by + tx - qx) ** 2 + (sn * bx + a * by + ty - qy) ** 2
+    rms = math.sqrt(res / (2 * n))
     if rms > MAX_RMS_RAD:
         return None
     d = 1.0 / scale
-    return BoardPose(tx * d, ty * d, d, math.atan2(s, a), rms, len(rows))
+    return BoardPose(tx * d, ty * d, d, math.atan2(sn, a), rms, len(rows))
 
 
 def board_points_level(pose: BoardPose, points_board: np.ndarray) -> np.ndarray:
@@ -146,12 +161,21 @@ def project_pois(pose: BoardPose, layout: BoardLayout, roll: float, pitch: float
                  intrinsics: tuple[float, float, float, float], R_BC: np.ndarray | None = None) -> np.ndarray | None:
     """Pixels (4, 2) of the four POIs (marker centres, marker order) implied by ``pose``, inside the
     image or not; None when one lies at or behind the camera."""
-    p_l = board_points_level(pose, layout.centres)
-    p_c = p_l @ level_rotation(roll, pitch, R_BC)  # R_LC^T applied to rows
-    if np.any(p_c[:, 2] <= 1e-6):
-        return None
     fx, fy, cx, cy = intrinsics
-    return np.column_stack([cx + fx * p_c[:, 0] / p_c[:, 2], cy + fy * p_c[:, 1] / p_c[:, 2]])
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = level_rotation(roll, pitch, R_BC).tolist()
+    c, s = math.cos(pose.psi_rel), math.sin(pose.psi_rel)
+    d = pose.depth
+    out = []
+    for bx, by in layout.centres.tolist():
+        lx, ly = pose.c_x + c * bx - s * by, pose.c_y + s * bx + c * by
+        # camera = R_LC^T level
+        X = r00 * lx + r10 * ly + r20 * d
+        Y = r01 * lx + r11 * ly + r21 * d
+        Z = r02 * lx + r12 * ly + r22 * d
+        if Z <= 1e-6:
+            return None
+        out.append((cx + fx * X / Z, cy + fy * Y / Z))
+    return np.array(out)
 
 
 def to_ned(pose: BoardPose, vehicle_ned: tuple[float, float, float], yaw: float) -> BoardPoseNed:

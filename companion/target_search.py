@@ -205,7 +205,11 @@ def search_step(state: SearchState, inp: Inputs, p: SearchParams) -> tuple[Searc
 
     if inp.board is not None:
         b = inp.board
-        hist = tuple(s for s in state.history if s[0] >= t - VELOCITY_WINDOW_S - TIME_EPS) + ((t, b.n, b.e, b.d, b.yaw),)
+        old = state.history
+        i = 0
+        while i < len(old) and old[i][0] < t - VELOCITY_WINDOW_S - TIME_EPS:
+            i += 1
+        hist = old[i:] + ((t, b.n, b.e, b.d, b.yaw),)
         msgs: tuple[tuple[int, str], ...] = ()
         if state.stage in (Stage.PREDICT, Stage.SEARCH, Stage.GAVE_UP):
             lost = t - state.lost_since
