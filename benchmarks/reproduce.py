@@ -81,10 +81,12 @@ THRUST_LIMIT_N = 30.0
 TORQUE_LIMIT_NM = 0.025
 CONVERGE_LIMIT_S = 5.0
 YAW_LIMIT_RAD = 0.05
-GROUPS = ("main", "filter", "fov", "mean", "k0", "wind")
+GROUPS = ("main", "filter", "fov", "mean", "k0", "wind", "target")
 WIDE_SENSOR_M = (0.005102, 0.003826)
 """camera.sensor_size of the ``fov`` group: 80 deg x 64 deg at f_l = 3.04 mm (a common Gazebo camera
 horizontal_fov, 1.396 rad) instead of the Raspberry Pi v2's 62.2 deg x 48.8 deg (3.68 x 2.76 mm)."""
+PI2_SENSOR_M = (0.00368, 0.00276)
+"""camera.sensor_size of the Raspberry Pi camera v2 (62.2 deg x 48.8 deg at f_l = 3.04 mm)."""
 CALIBRATION_SCALES = (0.0, 0.1, 0.2, 0.25, 0.3, 0.5, 0.75, 1.0)
 CALIBRATION_SEEDS = 40
 GUST_STATEMENT_KMH = 30.0
@@ -116,8 +118,9 @@ class Config:
                f"inner.command_filter={'true' if self.command_filter else 'false'}"]
         if self.k0_xy is not None:
             out += [f"outer.x.k0={self.k0_xy}", f"outer.y.k0={self.k0_xy}"]
-        if self.wide_fov:
-            out += [f"camera.sensor_size=[{WIDE_SENSOR_M[0]},{WIDE_SENSOR_M[1]}]"]
+        # The camera always explicitly: the study's names say which one, whatever the paper default.
+        sensor = WIDE_SENSOR_M if self.wide_fov else PI2_SENSOR_M
+        out += [f"camera.sensor_size=[{sensor[0]},{sensor[1]}]"]
         return out
 
 
@@ -181,6 +184,11 @@ def fov_configs() -> list[Config]:
             Config("proof", "estimate", "gust30", wide_fov=True), Config("printed", "truth", "gust30", wide_fov=True)]
 
 
+def target_configs() -> list[Config]:
+    """The target-loss study (docs/reproduction.md §7): proof/truth, both cameras, both turbulence levels."""
+    return [Config("proof", "truth", turb, wide_fov=wide) for wide in (False, True) for turb in TURBULENCE]
+
+
 def all_configs() -> list[Config]:
     return main_configs() + fov_configs() + mean_configs() + k0_configs() + filter_configs()
 
@@ -198,9 +206,10 @@ def build_matrix(groups: set[str], seeds: list[int], filter_seeds: list[int], du
                     runs.append(Run(c, seed, duration))
         if "filter" in groups and (seed is None or seed in filter_seeds):
             runs += [Run(c, seed, duration) for c in filter_configs()]
-        for group, configs in (("fov", fov_configs()), ("mean", mean_configs()), ("k0", k0_configs())):
+        for group, configs in (("fov", fov_configs()), ("mean", mean_configs()), ("k0", k0_configs()),
+                               ("target", target_configs())):
             if group in groups and (seed is None or seed in seeds):
-                runs += [Run(c, seed, duration) for c in configs]
+                runs += [Run(c, seed, duration) for c in configs if c not in {r.config for r in runs if r.seed == seed}]
     return runs
 
 
