@@ -185,7 +185,7 @@ def fov_configs() -> list[Config]:
 
 
 def target_configs() -> list[Config]:
-    """The target-loss study (docs/reproduction.md §7): proof/truth, both cameras, both turbulence levels."""
+    """The target-loss study (docs/reproduction.md §7.2): proof/truth, both cameras, both turbulence levels."""
     return [Config("proof", "truth", turb, wide_fov=wide) for wide in (False, True) for turb in TURBULENCE]
 
 
@@ -576,6 +576,59 @@ def table_paper_seed(by_config: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def _losses(rec: dict) -> list[dict]:
+    return rec["metrics"].get("target_losses") or []
+
+
+def _reacquire_s(recs: list[dict]) -> list[float]:
+    return [e["found_s"] - e["lost_s"] for r in recs for e in _losses(r) if e["found_s"] is not None]
+
+
+def table_target(by_config: dict[str, list[dict]]) -> str:
+    """The target-loss study (group ``target``): per configuration, the truth's target_in_view,
+    fov_retention, target_losses (count, never found, time to re-acquire) and the wind-phase xy RMS."""
+    head = ["configuration", "runs", "target_in_view mean [min, max]", "runs never without a marker",
+            "fov_retention mean [min, max]", "losses (never found)", "re-acquired after [s] median [max]",
+            "xy RMS wind [m] mean [min, max]", "crashed"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    names = {c.name for c in target_configs()}
+    for name, recs in by_config.items():
+        if name not in names:
+            continue
+        m = [r["metrics"] for r in recs]
+        losses = [e for r in recs for e in _losses(r)]
+        never = sum(1 for e in losses if e["found_s"] is None)
+        re_s = _reacquire_s(recs)
+        row = [f"`{name}`", str(len(recs)), _stat([x.get("target_in_view") for x in m], "{:.3f}"),
+               f"{sum(1 for r in recs if not _losses(r))}/{len(recs)}",
+               _stat([x.get("fov_retention") for x in m], "{:.3f}"), f"{len(losses)} ({never})",
+               (f"{float(np.median(re_s)):.2f} [{max(re_s):.2f}]" if re_s else "–"),
+               _stat([(x.get("xy_err_rms_m") or {}).get("wind") for x in m], "{:.3f}"),
+               str(sum(1 for x in m if x.get("crashed")))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def table_target_paper(by_config: dict[str, list[dict]]) -> str:
+    """The paper-seed run of each ``target`` configuration, with its losses."""
+    from skyservo.inspect import format_losses
+
+    head = ["configuration", "target_in_view", "fov_retention", "target_losses", "xy RMS calm / wind / after [m]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    names = {c.name for c in target_configs()}
+    for name, recs in by_config.items():
+        paper = next((r for r in recs if r["seed"] is None), None)
+        if name not in names or paper is None:
+            continue
+        m = paper["metrics"]
+        xy = m.get("xy_err_rms_m") or {}
+        row = [f"`{name}`", _fmt(m.get("target_in_view"), "{:.3f}"), _fmt(m.get("fov_retention"), "{:.3f}"),
+               format_losses(_losses(paper)),
+               " / ".join(_fmt(xy.get(w), "{:.3f}") for w in ("calm", "wind", "after"))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def table_filter(by_config: dict[str, list[dict]]) -> str:
     """Command filter on vs off, same seeds, law proof, truth."""
     head = ["turbulence", "command filter", "runs", "xy < 5 s", "xy RMS calm [m]", "max tilt before wind [rad]",
@@ -759,6 +812,9 @@ def main(argv: list[str] | None = None) -> int:
         if parts:
             sections["detail-variants"] = "\n\n".join(parts)
         sections["filter"] = table_filter(by)
+        if any(n in by for n in (c.name for c in target_configs())):
+            sections["target"] = table_target(by)
+            sections["target-paper"] = table_target_paper(by)
     results = {"root": str(root), "runs": records, "summary": summarise(by)}
     if "wind" in groups:
         cal = wind_calibration()

@@ -337,7 +337,7 @@ class Companion:
             if distorted:
                 corners = self._undistort(corners.reshape(-1, 2), cal.camera_matrix,
                                           cal.dist_coeffs).reshape(-1, 4, 2)
-            # The board pose from whichever markers were seen (docs/reproduction.md §7); with fewer
+            # The board pose from whichever markers were seen (docs/reproduction.md §7.2); with fewer
             # than four it reconstructs the missing POIs, inside the image or not.
             pose = bp.estimate_pose(det.ids, corners, self.layout, roll, pitch, intr, self.R_BC)
             if points is None and pose is not None:

@@ -9,7 +9,7 @@ Stages (:class:`Stage`; values = ``flightcore.wire.SEARCH_STAGES``, the IBVS.sea
     predict / search / gave_up ──(a marker seen)──► tracking (the height reference descends back)
     any ──(not engaged)──► idle
 
-What each stage commands (docs/reproduction.md §7, target loss and re-acquisition):
+What each stage commands (docs/reproduction.md §7.2):
 
 * tracking: the board pose of every frame (:mod:`companion.board_pose`, in NED from
   LOCAL_POSITION_NED and ATTITUDE) feeds a target-motion estimate: velocity and turn rate over the
@@ -19,9 +19,12 @@ What each stage commands (docs/reproduction.md §7, target loss and re-acquisiti
   camera and the IBVS law runs on those features unchanged (PX4's landing-target estimator
   likewise keeps the target on its motion model for PLD_BTOUT before declaring it lost).
 * search: the height reference climbs at search_climb_rate to search_alt (+ search_alt_step per
-  further attempt: PX4 climbs to PLD_SRCH_ALT and searches for PLD_SRCH_TOUT, at most PLD_MAX_SRCH
-  times; ArduPilot's AC_PrecLand retries at the last known location 1.5 m higher) while the law
-  keeps the predicted target centred: a wider footprint over the place the target must be.
+  further attempt) while the law keeps the predicted target centred: a wider footprint over the
+  place the target must be. PX4 climbs to PLD_SRCH_ALT (10 m) and searches for PLD_SRCH_TOUT
+  (10 s), at most PLD_MAX_SRCH (3) times; ArduPilot's AC_PrecLand retries at the last known
+  location 1.5 m higher. The default 4 m is the latter (z_d 2.5 m + 1.5 m) and the highest at
+  which the paper camera still sees a 0.15 m marker at >= 20 px (companion.detection: 100 % of
+  the markers found down to 19.8 px); PX4's 10 m would make it 8 px, below what ArUco decodes.
 * as soon as one marker is seen the stage is tracking again and the height reference returns to
   z_d at search_climb_rate (no jump in the servo error, so no controller reset).
 * gave_up: no predicted features any more; the engage machine (:mod:`companion.engage`) then
@@ -79,7 +82,7 @@ class SearchParams:
     z_d: float
     predict: float = 1.5
     alt: float = 4.0
-    alt_step: float = 1.5
+    alt_step: float = 0.0
     timeout: float = 10.0
     max_attempts: int = 3
     climb_rate: float = 1.0

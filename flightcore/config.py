@@ -247,9 +247,10 @@ class CompanionParams:
     search_predict: float = _f(1.5, "s", 0.0, 60.0, doc="no marker seen: servo on the predicted target this long "
                                                         "(0 = no prediction)")
     search_alt: float = _f(4.0, "m", 0.5, 100.0, doc="then climb to this height above the target to search "
-                                                     "(PX4 PLD_SRCH_ALT)")
-    search_alt_step: float = _f(1.5, "m", 0.0, 50.0, doc="each further attempt this much higher "
-                                                        "(ArduPilot AC_PrecLand: 1.5 m)")
+                                                     "(PX4 PLD_SRCH_ALT; 4 m = z_d + ArduPilot's 1.5 m retry offset, "
+                                                     "the highest at which a 0.15 m marker stays >= 20 px)")
+    search_alt_step: float = _f(0.0, "m", 0.0, 50.0, doc="each further attempt this much higher (0: every attempt "
+                                                        "at search_alt, as PX4)")
     search_timeout: float = _f(10.0, "s", 0.1, 600.0, doc="length of one search attempt (PX4 PLD_SRCH_TOUT)")
     search_max: int = _f(3, "-", 0, 100, doc="search attempts before giving up to the lost chain "
                                              "(PX4 PLD_MAX_SRCH; 0 = no search)")

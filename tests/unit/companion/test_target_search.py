@@ -35,9 +35,9 @@ def test_stage_names_are_the_wire_table():
 
 
 def test_defaults_are_the_config_keys():
-    c = CompanionParams()
+    c, d = CompanionParams(), ts.SearchParams(z_d=2.5)
     assert (c.search_predict, c.search_alt, c.search_alt_step, c.search_timeout, c.search_max,
-            c.search_climb_rate) == (P.predict, P.alt, P.alt_step, P.timeout, P.max_attempts, P.climb_rate)
+            c.search_climb_rate) == (d.predict, d.alt, d.alt_step, d.timeout, d.max_attempts, d.climb_rate)
 
 
 def test_idle_until_engaged_and_back_to_idle():
