@@ -4,9 +4,9 @@ the CSV export's ``events.csv`` and the video's HUD.
 Sources (pure functions of the records and the :class:`skyservo.series.LogSeries` of one log):
 
 * simulation truth (``wire.TRUTH``, sim time): ``offboard`` 0 -> 1 / 1 -> 0 (offboard engaged /
-  left), ``all_in_view`` 1 -> 0 / 0 -> 1 (target lost / found: not every marker geometrically in
+  left), ``all_in_view`` 1 -> 0 / 0 -> 1 (a marker out of view / all markers in view: not every marker geometrically in
   the image, the same test as the metric ``fov_retention``), ``markers_in_view`` >= 1 -> 0 / 0 -> >= 1
-  (target out of view / back in view: not a single marker fully in the image, the spans of the
+  (target lost / found again: not a single marker fully in the image, the spans of the
   metric ``target_losses``), ``wind_gate`` 0 -> 1 / 1 -> 0
   (wind window start / end), ``crashed`` 0 -> 1;
 * the vehicle's HEARTBEATs (wall time): mode changes, arming;
@@ -38,8 +38,8 @@ SEVERITY_WARNING = 4
 class EventKind(enum.Enum):
     OFFBOARD_ENGAGED = "offboard engaged"
     OFFBOARD_LEFT = "offboard left"
-    TARGET_LOST = "target lost"
-    TARGET_FOUND = "target found"
+    TARGET_LOST = "a marker out of view"     # all_in_view 1 -> 0 (fov_retention)
+    TARGET_FOUND = "all markers in view"
     WIND_START = "wind start"
     WIND_END = "wind end"
     CRASH = "crash"
@@ -49,8 +49,8 @@ class EventKind(enum.Enum):
     FAILSAFE = "failsafe"
     STATUSTEXT = "statustext"
     PHASE = "companion phase"
-    OUT_OF_VIEW = "target out of view"
-    BACK_IN_VIEW = "target back in view"
+    OUT_OF_VIEW = "target lost (no marker)"   # markers_in_view >= 1 -> 0 (target_losses)
+    BACK_IN_VIEW = "target found again"
     SEARCH = "search stage"
 
 

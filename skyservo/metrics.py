@@ -16,7 +16,7 @@ Definitions (SI):
   ``all_in_view`` = 1 (all four markers fully in the image).
 * ``target_in_view``: fraction of truth samples from the first offboard sample on with
   ``markers_in_view`` >= 1 (at least one marker fully in the image: enough to track,
-  docs/reproduction.md §7).
+  docs/reproduction.md §7.2).
 * ``target_losses``: the spans from the first offboard sample on with ``markers_in_view`` = 0, as
   ``[{"lost_s": first sample without a marker, "found_s": first sample with one again, or null
   when the log ends first}, ...]`` (simulation time), in order; ``[]`` when the target never left.

@@ -9,7 +9,8 @@ errors, 4e adaptive gains; Fig. 5a torques, 5b roll and pitch (desired and actua
 window is shaded on simulation-time plots.
 
 Readability: every time plot marks the events of :mod:`skyservo.events` (offboard engaged /
-left, target lost / found from the truth's marker visibility, failsafes, crash) as vertical lines
+left, a marker out of view / all back, target lost (no marker) / found again, from the truth's marker
+visibility, failsafes, crash) as vertical lines
 (gid ``event:<run>:<kind>:<t>``, one legend entry per kind); Fig. 5a and 5c draw the scenario's
 limits (``vehicle.torque_max``, ``vehicle.thrust_max``; gid ``limit:...``) when the run's scenario
 is known; Fig. 4b is in millimetres on the image plane; a legend appears only with two or more

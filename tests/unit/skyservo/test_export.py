@@ -239,7 +239,7 @@ def test_csv_tables_have_units_and_the_logs_values(scripted_flight, tmp_path, lb
     header, rows = _csv(out / "events.csv")
     kinds = [(r["kind"], float(r["t_sim_s"])) for r in rows]
     assert ("offboard engaged", 2.0) in kinds and ("offboard left", 28.0) in kinds
-    assert ("target lost", 4.0) in kinds and ("target found", pytest.approx(4.28)) in kinds
+    assert ("a marker out of view", 4.0) in kinds and ("all markers in view", pytest.approx(4.28)) in kinds
     assert ("wind start", 12.0) in kinds and ("wind end", 20.0) in kinds
     ts = [float(r["t_sim_s"]) for r in rows]
     assert ts == sorted(ts)                                  # in simulation order

@@ -331,7 +331,7 @@ def test_every_time_plot_marks_the_flights_events(sitl_ev, name):
         assert want in gids, (want, sorted(gids))
     assert _wind_spans(fig) == ["wind:12.0:20.0"]
     labels = fig.axes[0].get_legend_handles_labels()[1]
-    assert labels.count("target lost") == 1 and "offboard engaged" in labels       # one entry per kind
+    assert labels.count("a marker out of view") == 1 and "offboard engaged" in labels       # one entry per kind
 
 
 def test_limit_lines_come_from_the_scenario(sitl_ev):
