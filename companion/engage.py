@@ -3,11 +3,11 @@
 Phases (:class:`Phase`; values = ``flightcore.wire.COMPANION_STATES``, whose index goes into
 IBVS.state)::
 
-    waiting ──(heartbeat, 4 markers, vehicle in hold)──► streaming
+    waiting ──(heartbeat, target features, vehicle in hold)──► streaming
     streaming ──(engage_after of frame time)──► engaging   (request offboard; --arm first if needed)
                                           └──► dry_run    (--dry-run: never requests, never transmits)
     engaging ──(mode reads offboard)──► tracking ; refused ACK ──► streaming (retry)
-    tracking ──(< 4 markers)──► lost_keep ──(lost_keep)──► lost_hover ──(lost_hold)──► lost_hold
+    tracking ──(no features)──► lost_keep ──(lost_keep)──► lost_hover ──(lost_hold)──► lost_hold
     lost_* ──(markers back)──► tracking ; lost_hold + markers back ──► streaming (re-engage)
     engaged and the mode changes to anything but offboard ──► pilot   (never fight: no requests)
     engaged, link lost, link back with the vehicle in hold ──► streaming (re-engage, at most
@@ -181,7 +181,8 @@ class VehicleView:
 
 @dataclass(frozen=True)
 class EngageInputs:
-    """Per-frame inputs: frame time t [s], whether all four markers were seen, the vehicle, an abort reason."""
+    """Per-frame inputs: frame time t [s], whether the target's features are available (from any
+    marker seen, or predicted while companion.target_search searches), the vehicle, an abort reason."""
 
     t: float
     target_visible: bool

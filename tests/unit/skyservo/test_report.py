@@ -407,3 +407,33 @@ def test_foreign_log_events_sit_on_the_boot_time_axis(lb, tmp_path):
     fig, _ = report.fig_roll_pitch([run])
     assert _events(fig) == {"event:real:FAILSAFE:112.000"}
     assert [e.detail for e in run.events if e.kind.name == "FAILSAFE"] == ["EKF failsafe"]
+
+
+def test_a_lost_and_found_target_is_marked_on_the_time_plots(tmp_path, lb):
+    """Truth without a marker in view 6.0-6.5 s: "target lost (no marker)" at 6.0 s, "target found
+    again" at 6.5 s on every time plot, apart from the all-four events."""
+    from skyservo.events import flight_events, statustexts
+
+    b = lb.TlogBuilder()
+    for k in range(lb.N + 1):
+        v = lb.truth_values(k)
+        v["markers_in_view"] = 0 if 300 <= k < 325 else 4
+        v["all_in_view"] = float(v["markers_in_view"] == 4)
+        b.add_truth(lb.wall(k), k * 20000, v)
+    tlog = read_tlog(b.write(tmp_path / "loss.tlog"))
+    series = extract_series(tlog)
+    run = report.RunData("loss", series, resolve_windows(series, lb.scripted_scenario()),
+                         tuple(flight_events(series, statustexts(tlog))), lb.scripted_scenario())
+    drawn = 0
+    for name in TIME_FIGS:
+        fig, _ = getattr(report, name)([run])
+        if fig is None:      # a plot of the companion's signals: this log has truth only
+            continue
+        drawn += 1
+        gids = _events(fig)
+        for want in ("event:loss:OUT_OF_VIEW:6.000", "event:loss:BACK_IN_VIEW:6.500", "event:loss:TARGET_LOST:6.000",
+                     "event:loss:TARGET_FOUND:6.500"):
+            assert want in gids, (name, want, sorted(gids))
+        labels = fig.axes[0].get_legend_handles_labels()[1]
+        assert "target lost (no marker)" in labels and "target found again" in labels
+    assert drawn >= 5
