@@ -81,10 +81,12 @@ THRUST_LIMIT_N = 30.0
 TORQUE_LIMIT_NM = 0.025
 CONVERGE_LIMIT_S = 5.0
 YAW_LIMIT_RAD = 0.05
-GROUPS = ("main", "filter", "fov", "mean", "k0", "wind")
+GROUPS = ("main", "filter", "fov", "mean", "k0", "wind", "target")
 WIDE_SENSOR_M = (0.005102, 0.003826)
 """camera.sensor_size of the ``fov`` group: 80 deg x 64 deg at f_l = 3.04 mm (a common Gazebo camera
 horizontal_fov, 1.396 rad) instead of the Raspberry Pi v2's 62.2 deg x 48.8 deg (3.68 x 2.76 mm)."""
+PI2_SENSOR_M = (0.00368, 0.00276)
+"""camera.sensor_size of the Raspberry Pi camera v2 (62.2 deg x 48.8 deg at f_l = 3.04 mm)."""
 CALIBRATION_SCALES = (0.0, 0.1, 0.2, 0.25, 0.3, 0.5, 0.75, 1.0)
 CALIBRATION_SEEDS = 40
 GUST_STATEMENT_KMH = 30.0
@@ -116,8 +118,9 @@ class Config:
                f"inner.command_filter={'true' if self.command_filter else 'false'}"]
         if self.k0_xy is not None:
             out += [f"outer.x.k0={self.k0_xy}", f"outer.y.k0={self.k0_xy}"]
-        if self.wide_fov:
-            out += [f"camera.sensor_size=[{WIDE_SENSOR_M[0]},{WIDE_SENSOR_M[1]}]"]
+        # The camera always explicitly: the study's names say which one, whatever the paper default.
+        sensor = WIDE_SENSOR_M if self.wide_fov else PI2_SENSOR_M
+        out += [f"camera.sensor_size=[{sensor[0]},{sensor[1]}]"]
         return out
 
 
@@ -181,6 +184,11 @@ def fov_configs() -> list[Config]:
             Config("proof", "estimate", "gust30", wide_fov=True), Config("printed", "truth", "gust30", wide_fov=True)]
 
 
+def target_configs() -> list[Config]:
+    """The target-loss study (docs/reproduction.md §7.2): proof/truth, both cameras, both turbulence levels."""
+    return [Config("proof", "truth", turb, wide_fov=wide) for wide in (False, True) for turb in TURBULENCE]
+
+
 def all_configs() -> list[Config]:
     return main_configs() + fov_configs() + mean_configs() + k0_configs() + filter_configs()
 
@@ -198,9 +206,10 @@ def build_matrix(groups: set[str], seeds: list[int], filter_seeds: list[int], du
                     runs.append(Run(c, seed, duration))
         if "filter" in groups and (seed is None or seed in filter_seeds):
             runs += [Run(c, seed, duration) for c in filter_configs()]
-        for group, configs in (("fov", fov_configs()), ("mean", mean_configs()), ("k0", k0_configs())):
+        for group, configs in (("fov", fov_configs()), ("mean", mean_configs()), ("k0", k0_configs()),
+                               ("target", target_configs())):
             if group in groups and (seed is None or seed in seeds):
-                runs += [Run(c, seed, duration) for c in configs]
+                runs += [Run(c, seed, duration) for c in configs if c not in {r.config for r in runs if r.seed == seed}]
     return runs
 
 
@@ -567,6 +576,59 @@ def table_paper_seed(by_config: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
+def _losses(rec: dict) -> list[dict]:
+    return rec["metrics"].get("target_losses") or []
+
+
+def _reacquire_s(recs: list[dict]) -> list[float]:
+    return [e["found_s"] - e["lost_s"] for r in recs for e in _losses(r) if e["found_s"] is not None]
+
+
+def table_target(by_config: dict[str, list[dict]]) -> str:
+    """The target-loss study (group ``target``): per configuration, the truth's target_in_view,
+    fov_retention, target_losses (count, never found, time to re-acquire) and the wind-phase xy RMS."""
+    head = ["configuration", "runs", "target_in_view mean [min, max]", "runs never without a marker",
+            "fov_retention mean [min, max]", "losses (never found)", "re-acquired after [s] median [max]",
+            "xy RMS wind [m] mean [min, max]", "crashed"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    names = {c.name for c in target_configs()}
+    for name, recs in by_config.items():
+        if name not in names:
+            continue
+        m = [r["metrics"] for r in recs]
+        losses = [e for r in recs for e in _losses(r)]
+        never = sum(1 for e in losses if e["found_s"] is None)
+        re_s = _reacquire_s(recs)
+        row = [f"`{name}`", str(len(recs)), _stat([x.get("target_in_view") for x in m], "{:.3f}"),
+               f"{sum(1 for r in recs if not _losses(r))}/{len(recs)}",
+               _stat([x.get("fov_retention") for x in m], "{:.3f}"), f"{len(losses)} ({never})",
+               (f"{float(np.median(re_s)):.2f} [{max(re_s):.2f}]" if re_s else "–"),
+               _stat([(x.get("xy_err_rms_m") or {}).get("wind") for x in m], "{:.3f}"),
+               str(sum(1 for x in m if x.get("crashed")))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def table_target_paper(by_config: dict[str, list[dict]]) -> str:
+    """The paper-seed run of each ``target`` configuration, with its losses."""
+    from skyservo.inspect import format_losses
+
+    head = ["configuration", "target_in_view", "fov_retention", "target_losses", "xy RMS calm / wind / after [m]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    names = {c.name for c in target_configs()}
+    for name, recs in by_config.items():
+        paper = next((r for r in recs if r["seed"] is None), None)
+        if name not in names or paper is None:
+            continue
+        m = paper["metrics"]
+        xy = m.get("xy_err_rms_m") or {}
+        row = [f"`{name}`", _fmt(m.get("target_in_view"), "{:.3f}"), _fmt(m.get("fov_retention"), "{:.3f}"),
+               format_losses(_losses(paper)),
+               " / ".join(_fmt(xy.get(w), "{:.3f}") for w in ("calm", "wind", "after"))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def table_filter(by_config: dict[str, list[dict]]) -> str:
     """Command filter on vs off, same seeds, law proof, truth."""
     head = ["turbulence", "command filter", "runs", "xy < 5 s", "xy RMS calm [m]", "max tilt before wind [rad]",
@@ -750,6 +812,9 @@ def main(argv: list[str] | None = None) -> int:
         if parts:
             sections["detail-variants"] = "\n\n".join(parts)
         sections["filter"] = table_filter(by)
+        if any(n in by for n in (c.name for c in target_configs())):
+            sections["target"] = table_target(by)
+            sections["target-paper"] = table_target_paper(by)
     results = {"root": str(root), "runs": records, "summary": summarise(by)}
     if "wind" in groups:
         cal = wind_calibration()
