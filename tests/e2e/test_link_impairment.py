@@ -95,3 +95,34 @@ def test_impaired_runs_with_the_same_seed_are_bit_identical(flights):
     first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y and x[0] < cut), None)
     assert first is None, f"first difference at time_boot_ms {a[first][0]}: {a[first]} != {b[first]}"
     assert cut > 5000.0, "lockstep broke in the first 5 s: nothing to compare"
+
+
+PX4_OFFBOARD_MAIN = 6
+
+
+def test_a_2_s_outage_fires_the_failsafe_and_the_companion_re_engages(tmp_path):
+    """A total outage of the companion link from 5 to 7 s of a 14 s calm flight: the plant's
+    offboard-loss failsafe fires (COM_OF_LOSS_T 1 s after the last setpoint), the vehicle holds,
+    and when the link is back the companion re-engages (its STATUSTEXT, OFFBOARD again, tracking
+    to the end). The run's verdict says failsafe (exit 4). On the old companion the hold after the
+    outage read as a pilot takeover and OFFBOARD never came back."""
+    env = {k: v for k, v in os.environ.items() if k != "CI"}
+    out = tmp_path / "outage"
+    args = [sys.executable, "-m", "skyservo.cli", "run", "--scenario", "paper-fov80", "--duration", "14",
+            "--no-progress", "--out", str(out), "--set", "wind.enabled=false",
+            "--set", "link.outage_start_s=5", "--set", "link.outage_s=2"]
+    proc = subprocess.run(args, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 4, proc.stderr[-4000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["verdict"] == "failsafe" and [f["kind"] for f in m["failsafes"]] == ["offboard_lost"]
+    t_fs = m["failsafes"][0]["time_s"]
+    assert 5.9 <= t_fs <= 6.1, t_fs                    # last setpoint just before 5 s, + 1 s
+    msgs = tlog_messages(out / "flight.tlog")
+    modes = [((hb.custom_mode >> 16) & 0xFF) for hb in msgs
+             if hb.get_type() == "HEARTBEAT" and hb.get_srcComponent() == VEHICLE_COMPID]
+    # OFFBOARD, then not (the failsafe hold), then OFFBOARD again: re-engaged
+    runs = [k for i, k in enumerate(modes) if i == 0 or modes[i - 1] != k]
+    assert runs.count(PX4_OFFBOARD_MAIN) == 2 and runs[-1] == PX4_OFFBOARD_MAIN, runs
+    comp_log = (out / "companion.log").read_text()
+    assert "re-engaging (1/3)" in comp_log
+    assert m["offboard_time_s"] > 14.0 - 2.0 - 2.0 - 1.5   # engaged ~1.3 s, lost 5.0..~8.2 s
