@@ -37,9 +37,8 @@ from typing import Any, Callable
 
 from flightcore import wire
 from flightcore.errors import ConfigError, LinkTimeout
-from flightcore.mavlink.framing import FrameStats, crc_ok, dialect_crc_extras, iter_frames
-from flightcore.mavlink.signing import frame_signing_timestamp, signature_ok
-from flightcore.mavlink.transport import LinkKind, LinkUrl, UdpTransport, parse_link_url
+from flightcore.mavlink.framing import FrameStats, iter_frames
+from flightcore.mavlink.transport import FrameValidator, LinkKind, LinkUrl, UdpTransport, parse_link_url
 
 log = logging.getLogger(__name__)
 
@@ -86,33 +85,14 @@ def same_tick(data: bytes, until_ms: int) -> bool:
     return stats.rejected == 0
 
 
-class AutopilotFrameValidator:
+class AutopilotFrameValidator(FrameValidator):
     """May a datagram set the reply address? Only when it holds a CRC-valid frame from the
     autopilot (sysid, compid); with ``key``, one correctly signed with a signing timestamp newer
-    than any accepted before on its stream (a replayed frame binds nothing)."""
+    than any accepted before on its stream (a replayed frame binds nothing). The layer's
+    :class:`FrameValidator` restricted to the autopilot's ids."""
 
     def __init__(self, sysid: int, compid: int, key: bytes | None = None) -> None:
-        self.source = (sysid, compid)
-        self.key = key
-        self._crc = dialect_crc_extras()
-        self._newest: dict[tuple[int, int, int], int] = {}
-
-    def __call__(self, data: bytes) -> bool:
-        for fr in iter_frames(data):   # ids first: no CRC over the frames of other components
-            if (fr.sysid, fr.compid) != self.source:
-                continue
-            extra = self._crc.get(fr.msgid)
-            if extra is None or not crc_ok(fr, extra):
-                continue
-            if self.key is None:
-                return True
-            if fr.signed and signature_ok(fr, self.key):
-                stream = (fr.data[-13], fr.sysid, fr.compid)
-                ts = frame_signing_timestamp(fr)
-                if ts > self._newest.get(stream, -1):
-                    self._newest[stream] = ts
-                    return True
-        return False
+        super().__init__(key, source=(sysid, compid))
 
 
 class CompanionLink:

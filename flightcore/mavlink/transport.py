@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Callable, Mapping
 
 from flightcore.errors import ConfigError
-from flightcore.mavlink.framing import dialect_crc_extras, iter_frames
+from flightcore.mavlink.framing import crc_ok, dialect_crc_extras, iter_frames
 from flightcore.mavlink.signing import frame_signing_timestamp, signature_ok
 
 log = logging.getLogger(__name__)
@@ -130,15 +130,26 @@ def parse_link_url(url: str, option: str = "--mavlink",
 class FrameValidator:
     """Decides whether a datagram may bind the peer: True when it holds a CRC-valid frame of a
     known id; with ``key``, a frame correctly signed with it whose signing timestamp is newer than
-    any accepted before on its (link_id, sysid, compid) stream (a replayed frame is refused)."""
+    any accepted before on its (link_id, sysid, compid) stream (a replayed frame is refused).
+    ``source`` (sysid, compid): only frames from those ids count (the companion binds to its
+    autopilot only); their ids are compared before any CRC is computed."""
 
-    def __init__(self, key: bytes | None = None, crc_extras: Mapping[int, int] | None = None) -> None:
+    def __init__(self, key: bytes | None = None, crc_extras: Mapping[int, int] | None = None,
+                 source: tuple[int, int] | None = None) -> None:
         self.key = key
         self.crc_extras = crc_extras if crc_extras is not None else dialect_crc_extras()
+        self.source = source
         self._newest: dict[tuple[int, int, int], int] = {}
 
+    def _frames(self, data: bytes):
+        if self.source is None:
+            return iter_frames(data, None, self.crc_extras)
+        extras = self.crc_extras
+        return (fr for fr in iter_frames(data) if (fr.sysid, fr.compid) == self.source
+                and (extra := extras.get(fr.msgid)) is not None and crc_ok(fr, extra))
+
     def __call__(self, data: bytes) -> bool:
-        for fr in iter_frames(data, None, self.crc_extras):
+        for fr in self._frames(data):
             if self.key is None:
                 return True
             if fr.signed and signature_ok(fr, self.key):
