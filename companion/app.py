@@ -38,7 +38,7 @@ from typing import Any
 from flightcore import wire
 from flightcore.config import Scenario, dump_scenario, load_scenario
 from flightcore.errors import CameraError, ConfigError, LinkTimeout
-from flightcore.process import add_cv_threads_argument, set_cv_threads
+from flightcore.process import add_cv_threads_argument, attach_log_file, set_cv_threads
 from flightcore.run_folder import check_out_dir, write_atomic
 
 from companion import engage as eng
@@ -159,22 +159,6 @@ def _write_scenario(out: Path, sc: Scenario) -> None:
         log.info("%s differs from this companion's scenario: wrote companion-scenario.toml", path)
 
 
-def _attach_log_file(stack: contextlib.ExitStack, out: Path) -> None:
-    """companion.log in out, detached (and closed) when the stack unwinds."""
-    handler = logging.FileHandler(out / "companion.log")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
-    root = logging.getLogger()
-    root.addHandler(handler)
-    if root.level > logging.INFO or root.level == logging.NOTSET:
-        root.setLevel(logging.INFO)
-
-    def detach() -> None:
-        root.removeHandler(handler)
-        handler.close()
-
-    stack.callback(detach)
-
-
 def _open_inputs(stack: contextlib.ExitStack, opts: CompanionOptions, camera: CameraSource | None,
                  target: TargetFeed | None) -> tuple[CameraSource, TargetFeed | None]:
     """The camera (first: a missing one is an error within seconds, autopilot or not) and the
@@ -278,7 +262,7 @@ def run(opts: CompanionOptions, *, camera: CameraSource | None = None, target: T
     with contextlib.ExitStack() as stack:
         if opts.out is not None:
             opts.out.mkdir(parents=True, exist_ok=True)
-            _attach_log_file(stack, opts.out)
+            stack.callback(attach_log_file(opts.out / "companion.log"))
         # Last line of companion.log, written before the file handler goes (the stack unwinds
         # in reverse: the devices close first).
         stack.callback(lambda: log.info("companion finished: %s (%d frames, %d setpoints, final phase %s)",

@@ -2,7 +2,30 @@
 
 from __future__ import annotations
 
+import logging
+from pathlib import Path
+from typing import Callable
+
 from flightcore.errors import ConfigError
+
+LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
+
+
+def attach_log_file(path: Path) -> Callable[[], None]:
+    """Send this process's log (INFO and up at least) to ``path`` (plant.log, companion.log);
+    returns the function that detaches and closes the file."""
+    handler = logging.FileHandler(path)
+    handler.setFormatter(logging.Formatter(LOG_FORMAT))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    if root.level > logging.INFO or root.level == logging.NOTSET:
+        root.setLevel(logging.INFO)
+
+    def detach() -> None:
+        root.removeHandler(handler)
+        handler.close()
+
+    return detach
 
 
 def add_cv_threads_argument(parser) -> None:

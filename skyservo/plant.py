@@ -31,7 +31,7 @@ from typing import Callable
 
 from autopilot.core import AutopilotCore
 from autopilot.mavlink_endpoint import MavlinkEndpoint
-from flightcore.process import add_cv_threads_argument, set_cv_threads
+from flightcore.process import add_cv_threads_argument, attach_log_file, set_cv_threads
 from flightcore.mavlink.signing import load_signing_key
 from flightcore.mavlink.tlog import TlogWriter
 from flightcore.mavlink.transport import FrameValidator, UdpTransport, parse_link_url
@@ -178,12 +178,7 @@ def main(args: argparse.Namespace) -> int:
     mavlink, gcs, zenoh_listen = validate_endpoints(args)   # before any file or socket is opened
     out = check_out_dir(args.out)   # a file, a path under a file, read-only: ConfigError, exit 2
     out.mkdir(parents=True, exist_ok=True)
-    handler = logging.FileHandler(out / "plant.log")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
-    root = logging.getLogger()
-    root.addHandler(handler)
-    if root.level > logging.INFO or root.level == logging.NOTSET:
-        root.setLevel(logging.INFO)
+    detach_log = attach_log_file(out / "plant.log")
     try:
         set_cv_threads(getattr(args, "cv_threads", 1))
         scenario = load_scenario(args.scenario, args.set)
@@ -220,8 +215,7 @@ def main(args: argparse.Namespace) -> int:
             return EXIT_INTERRUPT
         return EXIT_OK
     finally:
-        root.removeHandler(handler)
-        handler.close()
+        detach_log()
 
 
 def _conclude(out: Path, scenario: Scenario, args: argparse.Namespace, result: PlantResult,
