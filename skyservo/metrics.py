@@ -67,7 +67,6 @@ NO_TRUTH = "no simulation truth in the log (DEBUG_FLOAT_ARRAY 'SIMTRUTH', array_
 # How the plant announces a failsafe (docs/wire.md §5.1; autopilot/modes.py tick()): a STATUSTEXT
 # from the autopilot, then the new mode in its next HEARTBEAT (PX4: HOLD; ArduPilot stays in
 # GUIDED_NOGPS, levelled). Texts -> failsafe kind.
-FAILSAFE_TEXT = re.compile(r"^(Failsafe|Guided timeout)", re.I)
 FAILSAFE_KINDS = ((re.compile(r"^Failsafe: offboard lost", re.I), "offboard_lost"),
                   (re.compile(r"^Guided timeout", re.I), "guided_timeout"),
                   (re.compile(r"^Failsafe", re.I), "failsafe"))

@@ -4,7 +4,7 @@
 newest simulation-truth sample (time, markers in view) and every vehicle HEARTBEAT (mode) and
 STATUSTEXT (failsafe texts, docs/wire.md §5.1) and draws the progress line. Shell code: a
 socket and the wall clock; the decisions (is this heartbeat offboard, is this text a
-failsafe) are the pure tables of the MAVLink layer and :data:`FAILSAFE_TEXT`.
+failsafe) are the pure tables of the MAVLink layer and :func:`skyservo.metrics.failsafe_kind`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any, TextIO
 from flightcore import wire
 from flightcore.mavlink import modes
 from flightcore.mavlink.framing import FrameStats, iter_frames
-from skyservo.metrics import FAILSAFE_TEXT  # one definition: the tlog reading and the live link agree
+from skyservo.metrics import failsafe_kind  # one definition: the tlog reading and the live link agree
 
 RCVBUF_BYTES = 4 << 20      # GCS-link socket receive buffer
 
@@ -111,7 +111,7 @@ class Progress:
 
     def failsafe_since(self, wall_monotonic: float) -> bool:
         """A failsafe STATUSTEXT arrived at or after this wall time."""
-        return any(t >= wall_monotonic and FAILSAFE_TEXT.match(text) for t, text in self.texts)
+        return any(t >= wall_monotonic and failsafe_kind(text) is not None for t, text in self.texts)
 
     def rtf(self) -> float:
         if self.wall0 is None:

@@ -51,7 +51,7 @@ from flightcore import wire
 from flightcore.config import Scenario, dump_scenario, load_scenario, with_seed
 from flightcore.errors import ConfigError
 from flightcore.run_folder import RunFolderLock, WriteError, check_out_dir, prepare_run_folder, write_atomic
-from skyservo.monitor import FAILSAFE_TEXT, Progress  # noqa: F401  (re-exported)
+from skyservo.monitor import Progress  # noqa: F401  (re-exported)
 from skyservo.supervise import (CLEAN_AFTER_SIGINT, EXIT_CHILD_FAILED, EXIT_CONFIG, EXIT_CRASHED,  # noqa: F401
                                 EXIT_FAILSAFE, EXIT_INTERRUPTED, EXIT_OK, EXIT_TERMINATED, Outcome, StopResult,
                                 Terminated, Verdict, child_report, classify, describe_exit, process_state,

@@ -28,6 +28,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flightcore import wire
 from flightcore.mavlink import framing
 from flightcore.mavlink import tlog as tlog_format
 
@@ -305,8 +306,6 @@ def read_tlog(path: str | os.PathLike, progress: Callable[[int, int], None] | No
 
 NOT_A_TLOG = "not a tlog (no valid MAVLink frame found)"
 RESTART_BACKWARDS_S = 1.0    # [s] a clock going back further than this starts a new flight
-TRUTH_COMPID = 25            # flightcore.wire.TRUTH_COMPID (kept local: this module reads any tlog)
-TRUTH_ARRAY_ID = 1
 
 
 def is_tlog(stats: ReadStats) -> bool:
@@ -359,7 +358,7 @@ class FlightSplitter:
             if msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.type not in (
                     mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER):
                 self._autopilots.add(src)
-        elif mtype == "DEBUG_FLOAT_ARRAY" and src[1] == TRUTH_COMPID and msg.array_id == TRUTH_ARRAY_ID:
+        elif mtype == "DEBUG_FLOAT_ARRAY" and src[1] == wire.TRUTH_COMPID and msg.array_id == wire.TRUTH.array_id:
             t = int(msg.time_usec)
             if self._sim_us is not None and t < self._sim_us - RESTART_BACKWARDS_S * 1e6:
                 return f"simulation time goes back from {self._sim_us * 1e-6:.2f} s to {t * 1e-6:.2f} s"

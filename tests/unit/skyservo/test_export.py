@@ -20,7 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from flightcore import wire
 from skyservo import export
 
-mcap_reader = pytest.importorskip("mcap.reader")
+import mcap.reader as mcap_reader  # noqa: E402  (the sim extra, installed by make venv)
 
 
 def _pymavlink_messages(path):

@@ -18,6 +18,7 @@ from flightcore import wire
 from flightcore.config import dump_scenario, load_scenario, with_seed
 from flightcore.errors import ConfigError
 from skyservo import run
+from skyservo.metrics import failsafe_kind
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -325,8 +326,8 @@ def test_the_failsafe_text_matches_what_the_autopilot_says_on_setpoint_loss(pape
     for k in range(1, 400):   # 10 ms ticks for 4 s without setpoints
         ms, events = modes.tick(ms, 10.0 + 0.01 * k, ap, pers)
         texts += [e.text for e in events]
-    assert len(texts) == 1 and run.FAILSAFE_TEXT.match(texts[0]), texts
-    assert not run.FAILSAFE_TEXT.match("mode OFFBOARD") and not run.FAILSAFE_TEXT.match("Guided: setpoints resumed")
+    assert len(texts) == 1 and failsafe_kind(texts[0]) is not None, texts
+    assert failsafe_kind("mode OFFBOARD") is None and failsafe_kind("Guided: setpoints resumed") is None
     assert run.failsafe_grace_s(dataclasses.replace(paper, autopilot=dataclasses.replace(ap, personality=personality))) \
         > (ap.offboard_loss_timeout if personality == "px4" else ap.guided_timeout) + 1.0
 

@@ -15,7 +15,7 @@ from flightcore.config import dump_scenario
 from flightcore.state import TargetState
 from skyservo import video
 
-cv2 = pytest.importorskip("cv2")
+import cv2  # noqa: E402
 
 K0, N_FRAMES = 300, 25          # scripted truth k = 300 .. 324: t = 6.00 .. 6.48 s at 50 Hz
 
