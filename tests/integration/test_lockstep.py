@@ -359,6 +359,8 @@ def test_frames_and_target_truth_on_zenoh_drive_the_lockstep():
                         break
                     att_ms.add(m.time_boot_ms)
                 headers.append((hdr, img))
+                if len(headers) == 30:
+                    time.sleep(0.05)   # one late answer: the plant must wait for it (not count on timing)
                 send_setpoint(c, round(hdr.stamp_us / 1000), q, HOVER)
             k = h.loop.plant.intrinsics()
         hdr, img = headers[-1]
