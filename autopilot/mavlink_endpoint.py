@@ -309,7 +309,7 @@ class MavlinkEndpoint:
             for i, (_, m) in enumerate(pending):
                 if m.get_msgId() == _SET_ATTITUDE_TARGET:
                     stamp = getattr(m, "time_boot_ms", None)
-                    if isinstance(stamp, int) and (stamp <= release_ms or stamp > release_ms + 1000):
+                    if isinstance(stamp, int) and (stamp <= release_ms or stamp > release_ms + wire.NOT_LOCKSTEP_MS):
                         count = i + 1
         n = 0
         for _ in range(count):

@@ -55,7 +55,7 @@ SKIP_MSG_IDS = frozenset({1, 2, 31, 83, 231, 242, 245, 350})
 _STAMPED_MS = frozenset({30, 31, 32, 83})
 _STAMPED_US = frozenset({350, 231})
 #: Telemetry stamped this far beyond the frame is not a lockstep peer's next tick: read it anyway.
-NOT_LOCKSTEP_MS = 1000
+NOT_LOCKSTEP_MS = wire.NOT_LOCKSTEP_MS
 
 
 def parse_mavlink_url(url: str) -> LinkUrl:

@@ -141,6 +141,7 @@ class Companion:
                                              max_attempts=c.search_max, climb_rate=c.search_climb_rate)
         self.attitude = AttitudeHistory()
         self.velocity = History(3)
+        self._velocity_ready_t: float | None = None   # frame time whose LOCAL_POSITION_NED is in
         self.position = History(3)
         self.frame_clock = fc.initial(options.frame_clock, camera.clock)
         self.abort: str | None = None
@@ -264,9 +265,13 @@ class Companion:
 
     def _velocity_at(self, t: float) -> tuple[float, ...] | None:
         """LOCAL_POSITION_NED velocity at frame time t (waits for the frame's sample on the
-        autopilot clock when the plant streams it at least at the frame rate)."""
-        if self.frame_clock is fc.FrameClock.AUTOPILOT and self.sc.autopilot.position_hz >= self.sc.rates.outer_hz:
-            if not self._wait_for(lambda: (s := self.velocity.latest()) is not None and s[0] >= t - 5e-4):
+        autopilot clock when the plant streams it at least at the frame rate; once per frame: the
+        search step and the relative motion both ask)."""
+        if (self.frame_clock is fc.FrameClock.AUTOPILOT and self.sc.autopilot.position_hz >= self.sc.rates.outer_hz
+                and t != self._velocity_ready_t):
+            if self._wait_for(lambda: (s := self.velocity.latest()) is not None and s[0] >= t - 5e-4):
+                self._velocity_ready_t = t
+            else:
                 self._missed("LOCAL_POSITION_NED", t, ATTITUDE_WAIT_S)
         return self.velocity.at(t, max_gap_s=0.1)
 
@@ -314,6 +319,7 @@ class Companion:
             self._reset_run_state()
             self.attitude = AttitudeHistory()
             self.velocity = History(3)
+            self._velocity_ready_t = None
             self.position = History(3)
         m = self.measure(frame)
         cmd = self.decide(m)

@@ -44,6 +44,7 @@ from flightcore.frames import wrap_angle
 from flightcore.wire import SEARCH_STAGES
 
 from companion.board_pose import BoardPoseNed
+from companion.engage import Severity
 
 #: Target-motion estimate: velocity and turn rate from the poses of the last this many seconds [s].
 VELOCITY_WINDOW_S = 1.0
@@ -146,7 +147,7 @@ class Output:
     messages: tuple[tuple[int, str], ...] = ()
 
 
-INFO, WARNING = 6, 4  # MAV_SEVERITY (companion.engage.Severity)
+INFO, WARNING = Severity.INFO, Severity.WARNING
 
 
 def initial_state() -> SearchState:

@@ -78,6 +78,12 @@ class Rates:
                              "torques held (ZOH), integration error far below the control errors")
 
 
+# Markers per OpenCV ArUco dictionary (the number after the last '_'; ARUCO_ORIGINAL has 1024);
+# its keys are the accepted target.dictionary values.
+ARUCO_DICTIONARY_SIZE = {"DICT_4X4_50": 50, "DICT_5X5_50": 50, "DICT_6X6_50": 50, "DICT_7X7_50": 50,
+                         "DICT_ARUCO_ORIGINAL": 1024}
+
+
 @dataclass(frozen=True)
 class TargetParams:
     """Moving target: x = ax sin(w t), y = ay cos(w t), yaw = yaw0 + yaw_rate t (NED, z = 0 plane)."""
@@ -87,8 +93,7 @@ class TargetParams:
     omega: float = _f(0.1, "rad/s", -10.0, 10.0)
     yaw0: float = _f(0.0, "rad", -math.pi, math.pi)
     yaw_rate: float = _f(0.1, "rad/s", -10.0, 10.0)
-    dictionary: str = _f("DICT_4X4_50", choices=("DICT_4X4_50", "DICT_5X5_50", "DICT_6X6_50",
-                                                   "DICT_7X7_50", "DICT_ARUCO_ORIGINAL"),
+    dictionary: str = _f("DICT_4X4_50", choices=tuple(ARUCO_DICTIONARY_SIZE),
                          doc="OpenCV ArUco dictionary")
     marker_ids: tuple[int, int, int, int] = _f((0, 1, 2, 3), "-", 0, 999,
                                                doc="ids at front-left, front-right, rear-right, "
@@ -388,9 +393,6 @@ def _as_dict(obj: Any) -> dict:
 
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,63}")
-# Markers per OpenCV ArUco dictionary (the number after the last '_'; ARUCO_ORIGINAL has 1024).
-ARUCO_DICTIONARY_SIZE = {"DICT_4X4_50": 50, "DICT_5X5_50": 50, "DICT_6X6_50": 50, "DICT_7X7_50": 50,
-                         "DICT_ARUCO_ORIGINAL": 1024}
 
 
 def check_name(name: str, src: str) -> None:

@@ -26,6 +26,9 @@ VEHICLE_SYSID = 1
 AUTOPILOT_COMPID = 1          # MAV_COMP_ID_AUTOPILOT1
 TRUTH_COMPID = 25             # MAV_COMP_ID_USER1: simulation truth, never vehicle data
 COMPANION_COMPID = 191        # MAV_COMP_ID_ONBOARD_COMPUTER
+#: A setpoint or telemetry stamped more than this beyond the frame being processed is not a
+#: lockstep peer's next tick (a restarted peer, another clock): it is read at once.
+NOT_LOCKSTEP_MS = 1000
 COMPANION_PORT = 14540
 GCS_PORT = 14550
 ZENOH_PORT = 7447

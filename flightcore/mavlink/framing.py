@@ -14,6 +14,7 @@ set. MAVLink 1: STX 0xFE, len, seq, sysid, compid, msgid, payload, CRC.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Iterator, Mapping, NamedTuple
 
@@ -160,8 +161,10 @@ def iter_frames(buf: bytes, stats: FrameStats | None = None,
         pos += size
 
 
-def dialect_crc_extras() -> dict[int, int]:
-    """msgid -> CRC extra of the ardupilotmega dialect (a superset of common)."""
+@functools.cache
+def dialect_crc_extras() -> Mapping[int, int]:
+    """msgid -> CRC extra of the ardupilotmega dialect (a superset of common); built once, shared
+    read-only by every validator."""
     from pymavlink.dialects.v20 import ardupilotmega as dialect
     return {mid: cls.crc_extra for mid, cls in dialect.mavlink_map.items()}
 

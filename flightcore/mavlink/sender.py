@@ -103,17 +103,10 @@ class Sender:
         with a key."""
         if self.key is not None:
             return self.encode_message(out.message(), sysid, compid)
-        src = (sysid, compid)
-        seqs = self._seq
-        seq = seqs.get(src, 0)
         payload = out._payload
         if payload is None:
             payload = out.payload
-        buf = out.packer.frame(payload, seq, sysid, compid)
-        seqs[src] = (seq + 1) & 0xFF
-        self.frames += 1
-        self.bytes += len(buf)
-        return buf
+        return self.encode_unsigned(out.packer, payload, sysid, compid)
 
     def encode_unsigned(self, packer: MessagePacker, payload: bytes, sysid: int, compid: int) -> bytes:
         """The unsigned frame of a packed payload from (sysid, compid): the per-tick hot path of
