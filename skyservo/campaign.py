@@ -18,7 +18,11 @@ waits for the folder's lock.
 The client writes each record to ``ROOT/<config>/<seed>/record.json`` as it arrives; ``--resume``
 skips flights whose record holds a verdict of a flight that ended by itself
 (:data:`~skyservo.campaign_summary.FLIGHT_VERDICTS`) after it started simulating; a run without a
-single truth sample (the plant never ran) is flown again up to :data:`START_ATTEMPTS` times. At the end (and on Ctrl-C, with what
+single truth sample (the plant never ran) is flown again up to :data:`START_ATTEMPTS` times.
+``--reuse DIR`` copies, instead of flying, a flight whose resolved scenario (seeds included, the
+scenario's name aside: :func:`flight_key`) is that of a finished flight of another campaign root
+(a lockstep flight is a function of its scenario); the copy's record names its source
+(``reused_from``) and keeps the source's commit, host and times. At the end (and on Ctrl-C, with what
 finished) it writes ``ROOT/results.csv``, ``ROOT/results.json``, ``ROOT/summary.md``,
 ``ROOT/box-*.png`` and ``ROOT/spec.toml`` (the resolved spec). Progress: a line per finished
 flight (done/total, failures, ETA), redrawn in place on a terminal.
@@ -44,7 +48,7 @@ from pathlib import Path
 from typing import TextIO
 
 from flightcore.errors import ConfigError
-from flightcore.run_folder import RunFolderError, RunFolderLock, check_out_dir, write_atomic
+from flightcore.run_folder import LOCK_NAME, RunFolderError, RunFolderLock, check_out_dir, write_atomic
 from skyservo import campaign_summary as cs
 from skyservo.campaign_spec import CampaignSpec, Flight, check_scenarios, dump_spec, load_spec
 
@@ -77,6 +81,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue a campaign in ROOT: skip flights whose record (record.json) says they ended "
                         "by themselves; interrupted, never-started and lost flights are flown again")
+    p.add_argument("--reuse", type=Path, action="append", default=[], metavar="DIR",
+                   help="copy instead of flying a flight whose resolved scenario (seeds included) is that of a "
+                        "flight under DIR (another campaign's root) which ended ok, failsafe or crashed; give it "
+                        "only for roots flown by the same flight code (the record keeps the commit that flew it)")
     p.add_argument("--configs", metavar="REGEX", help="only the configurations whose name matches")
     p.add_argument("--dry-run", action="store_true", help="list the flights that would be flown, fly nothing")
     p.add_argument("--report-only", action="store_true",
@@ -263,6 +271,91 @@ def make_task(flight: Flight, root: Path, timeout_s: float, collect: bool) -> di
             "argv": ["run", *flight.run_args(folder)], "timeout_s": timeout_s, "collect": collect}
 
 
+# A lockstep flight is a function of its resolved scenario (seeds included): the same scenario
+# flown by the same flight code gives the same tlog (docs/architecture.md, determinism). These
+# verdicts are the flight's own; child-failed, timeout and no-metrics can be the machine's (a
+# loaded host slow to start a child), so those flights are flown again rather than copied.
+REUSABLE_VERDICTS = ("ok", "failsafe", "crashed")
+REUSE_NEEDS = ("scenario.toml", "metrics.json", "flight.tlog")
+
+
+def flight_key(scenario) -> str:
+    """What decides a lockstep flight: the resolved scenario as TOML with its name neutral (the
+    name only names a default run folder, so ``paper-fov80`` and ``paper`` with the same
+    camera fly the same flight)."""
+    from dataclasses import replace
+
+    from flightcore.config import dump_scenario
+
+    return dump_scenario(replace(scenario, name="flight"))
+
+
+def reusable_flights(roots: list[Path]) -> dict[str, Path]:
+    """flight_key -> folder of every flight under the campaign roots that can be copied: its
+    record ended by itself with a REUSABLE_VERDICTS verdict, it was not paced to the wall clock
+    (--realtime), and its scenario.toml, metrics.json and flight.tlog are there. The first root
+    listing a key wins; a scenario.toml that no longer loads is skipped with a warning."""
+    from flightcore.config import load_scenario
+
+    index: dict[str, Path] = {}
+    for root in roots:
+        for path in sorted(root.glob(f"*/*/{RECORD}")):
+            folder = path.parent
+            rec = read_record(folder)
+            if not finished(rec) or rec.get("verdict") not in REUSABLE_VERDICTS or "--realtime" in (rec.get("argv") or []):
+                continue
+            if not all((folder / n).is_file() for n in REUSE_NEEDS):
+                continue
+            try:
+                key = flight_key(load_scenario(folder / "scenario.toml"))
+            except ConfigError as exc:
+                log.warning("--reuse: %s skipped: %s", folder, exc)
+                continue
+            index.setdefault(key, folder)
+    return index
+
+
+def reuse_plan(flights: list[Flight], scenarios: dict, index: dict[str, Path], root: Path) -> dict[str, Path]:
+    """Flight key -> the folder to copy it from, for each flight of ``flights`` whose resolved
+    scenario (``scenarios``: config name -> Scenario without seed, :func:`check_scenarios`) has
+    a reusable flight in ``index`` other than its own folder. --realtime flights are never copied."""
+    from flightcore.config import with_seed
+
+    plan = {}
+    for f in flights:
+        if f.config.realtime:
+            continue
+        scenario = scenarios[f.config.name]
+        if f.seed is not None:
+            scenario = with_seed(scenario, f.seed)
+        src = index.get(flight_key(scenario))
+        if src is not None and src.resolve() != (root / f.config.name / f.label).resolve():
+            plan[f.key] = src
+    return plan
+
+
+def copy_flight(src: Path, task: dict) -> dict:
+    """Copy a finished flight's folder ``src`` into the task's folder and return its record: the
+    source record (metrics, extras, verdict, the commit, host, wall and CPU time of the flight
+    that flew it) under this task's config, seed, label and argv, with ``reused_from`` = src."""
+    import shutil
+
+    folder = Path(task["root"]) / task["config"] / task["label"]
+    folder.mkdir(parents=True, exist_ok=True)
+    with RunFolderLock(folder):
+        keep = (RECORD, LOCK_NAME)
+        for old in folder.iterdir():
+            if old.is_file() and old.name not in keep:
+                old.unlink()
+        for item in sorted(src.iterdir()):
+            if item.is_file() and item.name not in keep:
+                shutil.copy2(item, folder / item.name)
+        rec = {**(read_record(src) or {}), "config": task["config"], "seed": task["seed"], "label": task["label"],
+               "argv": task["argv"], "reused_from": str(src)}
+        write_atomic(folder / RECORD, json.dumps(rec, indent=1) + "\n")
+    return rec
+
+
 class ProgressLine:
     """``campaign: 12/40 done, 1 not ok, 3 skipped; 2 flying; ETA 14 min`` after each flight; on a
     terminal the line is redrawn in place, else one plain line per event."""
@@ -415,19 +508,34 @@ def _lost(task: dict, exc: BaseException) -> dict:
             "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:300]}
 
 
-def run_campaign(args: argparse.Namespace, spec: CampaignSpec, root: Path, stream: TextIO) -> int:
+def run_campaign(args: argparse.Namespace, spec: CampaignSpec, root: Path, stream: TextIO,
+                 scenarios: dict | None = None) -> int:
+    """Fly (or copy, --reuse) every flight of the spec that ROOT lacks; ``scenarios``: config name
+    -> resolved Scenario (:func:`check_scenarios`), needed with --reuse."""
     flights = spec.flights()
     if args.configs:
         flights = [f for f in flights if re.search(args.configs, f.config.name)]
     worker_root = Path(args.worker_root) if args.worker_root else root
     todo = [f for f in flights if not (args.resume and finished(read_record(root / f.config.name / f.label)))]
+    plan = reuse_plan(todo, scenarios, reusable_flights(args.reuse), root) if args.reuse else {}
     if args.dry_run:
         for f in todo:
-            print("skyservo " + " ".join(make_task(f, worker_root, spec.timeout_s, False)["argv"]), file=stream)
-        print(f"campaign: {len(todo)} of {len(flights)} flights to fly", file=stream)
+            if f.key in plan:
+                print(f"reuse {plan[f.key]} -> {root / f.config.name / f.label}", file=stream)
+            else:
+                print("skyservo " + " ".join(make_task(f, worker_root, spec.timeout_s, False)["argv"]), file=stream)
+        print(f"campaign: {len(todo) - len(plan)} of {len(flights)} flights to fly"
+              + (f", {len(plan)} to copy (--reuse)" if args.reuse else ""), file=stream)
         return 0
     root.mkdir(parents=True, exist_ok=True)
     write_atomic(root / "spec.toml", _merged_spec_text(root, spec))
+    for f in todo:
+        if f.key in plan:
+            copy_flight(plan[f.key], make_task(f, root, spec.timeout_s, False))
+    if plan:
+        print(f"campaign {spec.name}: {len(plan)} flights copied from {', '.join(map(str, args.reuse))} (--reuse)",
+              file=stream, flush=True)
+    todo = [f for f in todo if f.key not in plan]
     tasks = [make_task(f, worker_root, spec.timeout_s, bool(args.collect)) for f in todo]
     progress = ProgressLine(len(flights), len(flights) - len(todo), _progress_tty(args.no_progress, stream), stream)
     interrupted = False
@@ -435,8 +543,9 @@ def run_campaign(args: argparse.Namespace, spec: CampaignSpec, root: Path, strea
         from distributed import as_completed
 
         client, cluster = _client(args)
+        copied_text = f", {len(plan)} copied" if plan else ""
         try:
-            print(f"campaign {spec.name}: {len(tasks)} flights to fly ({len(flights) - len(tasks)} resumed) on "
+            print(f"campaign {spec.name}: {len(tasks)} flights to fly ({len(flights) - len(tasks) - len(plan)} resumed{copied_text}) on "
                   f"{len(client.scheduler_info()['workers'])} workers of {client.scheduler.address}; root {root}",
                   file=stream, flush=True)
             # Seed-major priority: a campaign stopped early has whole seeds.
@@ -494,16 +603,21 @@ def main(args: argparse.Namespace) -> int:
         return 0
     if args.configs:
         from dataclasses import replace
-        check_scenarios(replace(spec, configs=tuple(c for c in spec.configs if pattern.search(c.name))))
+        scenarios = check_scenarios(replace(spec, configs=tuple(c for c in spec.configs if pattern.search(c.name))))
     else:
-        check_scenarios(spec)
+        scenarios = check_scenarios(spec)
+    for other in args.reuse:
+        if not other.is_dir():
+            raise ConfigError(f"--reuse {str(other)!r}: not a folder (a campaign's root)")
+        if other.absolute() == root:
+            raise ConfigError(f"--reuse {str(other)!r} is --root itself; --resume keeps its flights")
     if not args.dry_run:
         _check_root(root, spec, args.resume)
     if not args.dry_run:
         import distributed  # noqa: F401  (a missing extra: the one-line message before anything starts)
     previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)   # `kill PID` of a nohup'ed campaign
     try:
-        return run_campaign(args, spec, root, sys.stderr)
+        return run_campaign(args, spec, root, sys.stderr, scenarios)
     finally:
         signal.signal(signal.SIGTERM, previous)
 

@@ -42,7 +42,7 @@ YAW_LIMIT_RAD = 0.05
 FLIGHT_VERDICTS = ("ok", "failsafe", "crashed", "child-failed", "timeout", "no-metrics")
 """Verdicts of a flight that ended by itself: --resume keeps them (``interrupted``, ``worker-died``
 and ``error`` are flown again)."""
-RECORD_KEYS = ("config", "seed", "label", "verdict", "rc", "wall_s", "cpu_s", "host", "error")
+RECORD_KEYS = ("config", "seed", "label", "verdict", "rc", "wall_s", "cpu_s", "host", "error", "commit", "reused_from")
 
 
 # ------------------------------------------------------------------------------ per-flight extras

@@ -37,7 +37,9 @@ DASK = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
 DASK_WORKER = [sys.executable, "-m", "distributed.cli.dask_worker"]
 FLIGHT_S = 10.0
 WIND = {"wind.start": 6.0, "wind.end": 9.0}
-SETS = {"proof": {"outer.adaptive_law": "proof"}, "printed": {"outer.adaptive_law": "printed"}}
+SETS = {"proof": {"outer.adaptive_law": "proof"}, "printed": {"outer.adaptive_law": "printed"},
+        "same": {"outer.adaptive_law": "proof"},                                  # proof under another name
+        "other": {"outer.adaptive_law": "proof", "wind.turbulence_scale": 0.5}}   # one key differs
 WAIT_S = 1500.0
 
 
@@ -188,6 +190,33 @@ def test_local_cluster_two_configs_two_seeds(tmp_path):
     # a root with flights is not flown over without --resume
     again = campaign(str(spec), "--root", str(root), "--workers", "1", timeout_s=120)
     assert again.returncode == 2 and "give --resume" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+    # --reuse: a flight of another campaign with the same resolved scenario is copied, not flown
+    spec2 = write_spec(tmp_path / "spec2.toml", configs=("same", "other"))
+    root2 = tmp_path / "root2"
+    copied = {s for s in (1, 2) if recs[f"proof/{s}"]["verdict"] in ("ok", "failsafe", "crashed")}
+    dry = campaign(str(spec2), "--root", str(root2), "--reuse", str(root), "--dry-run", timeout_s=120)
+    assert dry.returncode == 0, dry.stderr
+    said = dry.stderr.splitlines()
+    assert sorted(ln for ln in said if ln.startswith("reuse ")) == sorted(
+        f"reuse {root / 'proof' / str(s)} -> {root2 / 'same' / str(s)}" for s in copied)
+    flown = sorted(ln.split("--out ")[1].split()[0] for ln in said if ln.startswith("skyservo run "))
+    assert flown == sorted([str(root2 / "other" / "1"), str(root2 / "other" / "2")]
+                           + [str(root2 / "same" / str(s)) for s in (1, 2) if s not in copied])
+    r2 = campaign(str(spec2), "--root", str(root2), "--reuse", str(root), "--configs", "^same$", "--workers", "1")
+    assert r2.returncode == exit_code(root2), r2.stderr[-3000:]
+    assert (f"{len(copied)} flights copied from {root} (--reuse)" in r2.stderr) == bool(copied), r2.stderr
+    recs2 = check_flights(root2, {"same/1", "same/2"})
+    rows = {r["label"]: r for r in csv.DictReader((root2 / "results.csv").open())}
+    for s in (1, 2):
+        rec, folder = recs2[f"same/{s}"], root2 / "same" / str(s)
+        assert rec["argv"][rec["argv"].index("--out") + 1] == str(folder)
+        if s in copied:
+            src = root / "proof" / str(s)
+            assert rec["reused_from"] == rows[str(s)]["reused_from"] == str(src)
+            assert (folder / "flight.tlog").read_bytes() == (src / "flight.tlog").read_bytes()
+            assert rec["metrics"] == recs[f"proof/{s}"]["metrics"] and rec["pid"] == recs[f"proof/{s}"]["pid"]
+        else:
+            assert rec.get("reused_from") is None
 
 
 @pytest.fixture
