@@ -94,27 +94,46 @@ def table_group(by: dict[str, list[dict]], names: list[str], labels: list[str]) 
     return "\n".join(lines)
 
 
+def paired_cells(by: dict[str, list[dict]], name: str, ref_recs: dict[str, dict]) -> list[str]:
+    """``name`` against the reference records (label -> record), column by column: the mean
+    seed-by-seed difference (and in % of the reference's mean), and on how many seeds it is better."""
+    cells = []
+    for col, _, form, better in COLUMNS:
+        pairs = [(cs.value(r, col), cs.value(ref_recs[r["label"]], col)) for r in by[name] if r["label"] in ref_recs]
+        pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
+        if not pairs:
+            cells.append("–")
+            continue
+        d = np.array([a - b for a, b in pairs])
+        wins = sum(1 for a, b in pairs if (a < b if better == "lo" else a > b))
+        base = float(np.mean([b for _, b in pairs]))
+        rel = f" ({100 * float(np.mean(d)) / base:+.0f} %)" if abs(base) > 1e-12 else ""
+        cells.append(f"{form.replace('{:', '{:+').format(float(np.mean(d)))}{rel}, better on {wins}/{len(pairs)}")
+    return cells
+
+
 def table_paired(by: dict[str, list[dict]], names: list[str], labels: list[str], ref: str) -> str:
     """Each law against ``ref`` (ANSFT proof) seed by seed: mean difference and how many seeds it is better on."""
     ref_recs = {r["label"]: r for r in by[ref] if r["label"] in labels}
     head = ["law vs " + LAW_NAMES[parse(ref)["law"]]] + [h for _, h, _, _ in COLUMNS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for n in names:
-        if n == ref:
+        if n != ref:
+            lines.append("| " + " | ".join([LAW_NAMES.get(parse(n)["law"], n)] + paired_cells(by, n, ref_recs)) + " |")
+    return "\n".join(lines)
+
+
+def table_estimate_cost(by: dict[str, list[dict]], est_names: list[str], labels: list[str]) -> str:
+    """Each ``-est`` configuration against the same law with the target motion from the truth,
+    seed by seed on ``labels``: what estimating the target's motion from the image costs."""
+    head = ["law: estimate vs truth"] + [h for _, h, _, _ in COLUMNS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for n in est_names:
+        truth = n.removesuffix("-est")
+        if truth not in by:
             continue
-        cells = [f"{LAW_NAMES.get(parse(n)['law'], n)}"]
-        for col, _, form, better in COLUMNS:
-            pairs = [(cs.value(r, col), cs.value(ref_recs[r["label"]], col)) for r in by[n] if r["label"] in ref_recs]
-            pairs = [(a, b) for a, b in pairs if a is not None and b is not None]
-            if not pairs:
-                cells.append("–")
-                continue
-            d = np.array([a - b for a, b in pairs])
-            wins = sum(1 for a, b in pairs if (a < b if better == "lo" else a > b))
-            base = float(np.mean([b for _, b in pairs]))
-            rel = f" ({100 * float(np.mean(d)) / base:+.0f} %)" if abs(base) > 1e-12 else ""
-            cells.append(f"{form.replace('{:', '{:+').format(float(np.mean(d)))}{rel}, better on {wins}/{len(pairs)}")
-        lines.append("| " + " | ".join(cells) + " |")
+        ref_recs = {r["label"]: r for r in by[truth] if r["label"] in labels}
+        lines.append("| " + " | ".join([LAW_NAMES.get(parse(n)["law"], n)] + paired_cells(by, n, ref_recs)) + " |")
     return "\n".join(lines)
 
 
@@ -224,6 +243,9 @@ def sections(root: Path, by: dict[str, list[dict]], titles: dict[str, str]) -> d
                 el = common_labels(by, est)
                 body += ["", f"Target motion estimated from the image ({len(el)} seeds: {', '.join(el) or 'none'}):", "",
                          table_group(by, est, el)]
+                if el:
+                    body += ["", "Estimate against truth, the same law, paired by seed (difference of the means; seeds "
+                                 "where the estimate is better):", "", table_estimate_cost(by, est, el)]
             out[f"{turb}-{cam}"] = "\n".join(body)
     return out
 

@@ -100,3 +100,22 @@ def test_comparison_pairs_laws_on_the_seeds_all_of_them_flew(tmp_path):
                                        ("proof-truth-mil", None)])
 def test_comparison_names(name, want):
     assert script("comparison").parse(name) == want
+
+
+def test_comparison_estimate_against_truth_of_the_same_law(tmp_path):
+    cmp_ = script("comparison")
+    configs = ["proof-mil-pi2", "dob-mil-pi2", "proof-mil-pi2-est", "dob-mil-pi2-est"]
+    root = make_root(tmp_path, configs, ["paper", 1], {
+        ("proof-mil-pi2", None): metrics(rms_wind=0.8), ("proof-mil-pi2", 1): metrics(rms_wind=0.6),
+        ("dob-mil-pi2", None): metrics(rms_wind=0.3), ("dob-mil-pi2", 1): metrics(rms_wind=0.2),
+        ("proof-mil-pi2-est", None): metrics(rms_wind=1.0), ("proof-mil-pi2-est", 1): metrics(rms_wind=0.5),
+        ("dob-mil-pi2-est", None): metrics(rms_wind=0.4)})   # the estimate group's common seeds: paper only
+    by, titles = cmp_.load(root)
+    body = cmp_.sections(root, by, titles)["mil-pi2"]
+    cost = body.split("Estimate against truth")[1]
+    proof = next(ln for ln in cost.splitlines() if ln.startswith("| ANSFT proof |"))
+    dob = next(ln for ln in cost.splitlines() if ln.startswith("| ANSFT-DOB |"))
+    # paper seed only: proof 1.0 - 0.8 = +0.2 = +25 % of 0.8, worse; dob 0.4 - 0.3 = +0.1 = +33 % of 0.3
+    assert "| +0.200 (+25 %), better on 0/1 |" in proof
+    assert "| +0.100 (+33 %), better on 0/1 |" in dob
+    assert "Target motion estimated from the image (1 seeds: paper)" in body
