@@ -49,11 +49,6 @@ GUST_STATEMENT_KMH = 30.0
 
 # ------------------------------------------------------------------------------------------ tables
 
-def _passes(recs: list[dict], key: str) -> str:
-    verdicts = [r["claims"][key] for r in recs]
-    return f"{sum(1 for v in verdicts if v)}/{len(verdicts)}"
-
-
 def table_summary(by_config: dict[str, list[dict]]) -> str:
     """Configuration x claim: runs passing / runs flown."""
     keys = [k for k, *_ in CLAIMS if k]
@@ -62,7 +57,7 @@ def table_summary(by_config: dict[str, list[dict]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, recs in by_config.items():
         crashed = sum(1 for r in recs if r["metrics"].get("crashed"))
-        row = [f"`{name}`", str(len(recs)), str(crashed)] + [_passes(recs, k) for k in keys]
+        row = [f"`{name}`", str(len(recs)), str(crashed)] + [cs.passes(recs, k) for k in keys]
         lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines)
 
@@ -73,12 +68,8 @@ def table_detail(name: str, title: str, recs: list[dict]) -> str:
     lines = [f"**{title}** (`{name}`; {len(recs)} runs: {seeds})", "",
              "| paper claim | measured mean [min, max] | runs meeting it | paper seed |",
              "|---|---|---|---|"]
-    paper = next((r for r in recs if r["seed"] is None), None)
-    for key, text, get, fmt in CLAIMS:
-        vals = [get(r) for r in recs]
-        row = [text, cs.stat(vals, fmt), _passes(recs, key) if key else "",
-               cs.fmt(get(paper), fmt) if paper else "–"]
-        lines.append("| " + " | ".join(row) + " |")
+    paper = cs.paper_record(recs)
+    lines += cs.claim_rows(recs)
     kept = [r for r in recs if r["claims"]["fov_whole_run"]]
     if kept:
         vals = [r["metrics"]["yaw_err_max_rad"].get("wind") for r in kept]
@@ -204,10 +195,10 @@ def table_filter(by_config: dict[str, list[dict]]) -> str:
             if not recs:
                 continue
             row = [f"{turb} ({TURBULENCE[turb]:g})", flag, ", ".join(sorted(r["label"] for r in recs)),
-                   _passes(recs, "xy_converge"),
+                   cs.passes(recs, "xy_converge"),
                    cs.stat([r["metrics"]["xy_err_rms_m"].get("calm") for r in recs], "{:.3f}"),
                    cs.stat([r["extra"].get("tilt_max_calm_rad") for r in recs], "{:.3f}"),
-                   _passes(recs, "fov_whole_run"),
+                   cs.passes(recs, "fov_whole_run"),
                    cs.stat([r["metrics"]["xy_err_rms_m"].get("wind") for r in recs], "{:.3f}"),
                    cs.stat([r["metrics"]["yaw_err_max_rad"].get("wind") for r in recs], "{:.3f}"),
                    cs.stat([r["metrics"].get("torque_sat_frac") for r in recs], "{:.4f}"),

@@ -386,6 +386,19 @@ def metrics_table(groups: dict[str, list[dict]], columns: Sequence[tuple[str, st
     return "\n".join(lines)
 
 
+def paper_record(recs: Sequence[dict]) -> dict | None:
+    """The paper-seed flight of a configuration's records (None when it has none)."""
+    return next((r for r in recs if r["seed"] is None), None)
+
+
+def claim_rows(recs: Sequence[dict]) -> list[str]:
+    """The paper-claim rows of a configuration's detail table: | claim | mean [min, max] |
+    flights meeting it | paper seed |, one per :data:`CLAIMS` entry."""
+    paper = paper_record(recs)
+    return [f"| {text} | {stat([get(r) for r in recs], form)} | {passes(recs, key) if key else ''} | "
+            f"{fmt(get(paper), form) if paper else '–'} |" for key, text, get, form in CLAIMS]
+
+
 def config_detail(name: str, title: str, recs: Sequence[dict]) -> str:
     """One configuration: each paper claim (mean [min, max], flights meeting it, paper seed) and the
     metrics of :data:`METRICS`."""
@@ -393,11 +406,8 @@ def config_detail(name: str, title: str, recs: Sequence[dict]) -> str:
     lines = [f"**{title}** (`{name}`; {len(recs)} flights: {seeds}; {verdict_counts(recs)})", "",
              "| paper claim / metric | measured mean [min, max] | flights meeting it | paper seed |",
              "|---|---|---|---|"]
-    paper = next((r for r in recs if r["seed"] is None), None)
-    for key, text, get, form in CLAIMS:
-        vals = [get(r) for r in recs]
-        lines.append(f"| {text} | {stat(vals, form)} | {passes(recs, key) if key else ''} | "
-                     f"{fmt(get(paper), form) if paper else '–'} |")
+    paper = paper_record(recs)
+    lines += claim_rows(recs)
     for col, label, form in METRICS:
         vals = [value(r, col) for r in recs]
         lines.append(f"| *{label}* | {stat(vals, form)} | | {fmt(value(paper, col), form) if paper else '–'} |")
