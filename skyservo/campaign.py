@@ -83,8 +83,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "by themselves; interrupted, never-started and lost flights are flown again")
     p.add_argument("--reuse", type=Path, action="append", default=[], metavar="DIR",
                    help="copy instead of flying a flight whose resolved scenario (seeds included) is that of a "
-                        "flight under DIR (another campaign's root) which ended ok, failsafe or crashed; give it "
-                        "only for roots flown by the same flight code (the record keeps the commit that flew it)")
+                        "flight under DIR (another campaign's root) that ended ok or failsafe with lockstep held; "
+                        "give it only for roots flown by the same flight code (the record keeps the commit that "
+                        "flew it; other commits are named)")
     p.add_argument("--configs", metavar="REGEX", help="only the configurations whose name matches")
     p.add_argument("--dry-run", action="store_true", help="list the flights that would be flown, fly nothing")
     p.add_argument("--report-only", action="store_true",
@@ -272,11 +273,13 @@ def make_task(flight: Flight, root: Path, timeout_s: float, collect: bool) -> di
 
 
 # A lockstep flight is a function of its resolved scenario (seeds included): the same scenario
-# flown by the same flight code gives the same tlog (docs/architecture.md, determinism). These
-# verdicts are the flight's own; child-failed, timeout and no-metrics can be the machine's (a
-# loaded host slow to start a child), so those flights are flown again rather than copied.
-REUSABLE_VERDICTS = ("ok", "failsafe", "crashed")
+# flown by the same flight code gives the same tlog (docs/architecture.md, determinism), as long
+# as lockstep held. "ok" and "failsafe" are verdicts of the flight itself (skyservo/supervise.py
+# classify: a child failure outranks them); "crashed" outranks a child failure, so it may hide
+# one, and child-failed, timeout and no-metrics can be the machine's: those are flown again.
+REUSABLE_VERDICTS = ("ok", "failsafe")
 REUSE_NEEDS = ("scenario.toml", "metrics.json", "flight.tlog")
+LOCKSTEP_LOST = "lockstep: no "     # the plant's / companion's warning when a lockstep wait ran out (wall time)
 
 
 def flight_key(scenario) -> str:
@@ -293,7 +296,8 @@ def flight_key(scenario) -> str:
 def reusable_flights(roots: list[Path]) -> dict[str, Path]:
     """flight_key -> folder of every flight under the campaign roots that can be copied: its
     record ended by itself with a REUSABLE_VERDICTS verdict, it was not paced to the wall clock
-    (--realtime), and its scenario.toml, metrics.json and flight.tlog are there. The first root
+    (--realtime), lockstep held throughout (no LOCKSTEP_LOST warning in its plant.log or
+    companion.log), and its scenario.toml, metrics.json and flight.tlog are there. The first root
     listing a key wins; a scenario.toml that no longer loads is skipped with a warning."""
     from flightcore.config import load_scenario
 
@@ -304,7 +308,7 @@ def reusable_flights(roots: list[Path]) -> dict[str, Path]:
             rec = read_record(folder)
             if not finished(rec) or rec.get("verdict") not in REUSABLE_VERDICTS or "--realtime" in (rec.get("argv") or []):
                 continue
-            if not all((folder / n).is_file() for n in REUSE_NEEDS):
+            if not all((folder / n).is_file() for n in REUSE_NEEDS) or lockstep_lost(folder):
                 continue
             try:
                 key = flight_key(load_scenario(folder / "scenario.toml"))
@@ -313,6 +317,17 @@ def reusable_flights(roots: list[Path]) -> dict[str, Path]:
                 continue
             index.setdefault(key, folder)
     return index
+
+
+def lockstep_lost(folder: Path) -> bool:
+    """Did a lockstep wait of this flight run out (its plant.log or companion.log says so)?"""
+    for name in ("plant.log", "companion.log"):
+        try:
+            if LOCKSTEP_LOST in (folder / name).read_text(errors="replace"):
+                return True
+        except OSError:
+            pass
+    return False
 
 
 def reuse_plan(flights: list[Flight], scenarios: dict, index: dict[str, Path], root: Path) -> dict[str, Path]:
@@ -347,7 +362,8 @@ def copy_flight(src: Path, task: dict) -> dict:
         for old in folder.iterdir():
             if old.is_file() and old.name not in keep:
                 old.unlink()
-        for item in sorted(src.iterdir()):
+        # metrics.json last: a copy cut short leaves no folder that fly_task would take for finished
+        for item in sorted(src.iterdir(), key=lambda f: (f.name == "metrics.json", f.name)):
             if item.is_file() and item.name not in keep:
                 shutil.copy2(item, folder / item.name)
         rec = {**(read_record(src) or {}), "config": task["config"], "seed": task["seed"], "label": task["label"],
@@ -360,8 +376,9 @@ class ProgressLine:
     """``campaign: 12/40 done, 1 not ok, 3 skipped; 2 flying; ETA 14 min`` after each flight; on a
     terminal the line is redrawn in place, else one plain line per event."""
 
-    def __init__(self, total: int, skipped: int, tty: bool, stream: TextIO):
+    def __init__(self, total: int, skipped: int, tty: bool, stream: TextIO, copied: int = 0):
         self.total, self.skipped, self.tty, self.stream = total, skipped, tty, stream
+        self.copied = copied            # of the skipped, copied by --reuse (the rest resumed)
         self.done, self.bad, self.t0 = skipped, 0, time.monotonic()
 
     def eta_s(self) -> float | None:
@@ -376,7 +393,8 @@ class ProgressLine:
         eta_text = "ETA ?" if eta is None else f"ETA {eta / 60:.0f} min" if eta >= 90 else f"ETA {eta:.0f} s"
         elapsed = time.monotonic() - self.t0
         return (f"campaign: {self.done}/{self.total} done, {self.bad} not ok"
-                + (f", {self.skipped} resumed" if self.skipped else "")
+                + (f", {self.skipped - self.copied} resumed" if self.skipped - self.copied else "")
+                + (f", {self.copied} copied" if self.copied else "")
                 + f"; {elapsed / 60:.1f} min, {eta_text}" + (f"; {last}" if last else ""))
 
     def update(self, record: dict) -> None:
@@ -508,6 +526,25 @@ def _lost(task: dict, exc: BaseException) -> dict:
             "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:300]}
 
 
+def _copy_planned(todo: list[Flight], plan: dict[str, Path], root: Path, spec: CampaignSpec, sources: list[Path],
+                  stream: TextIO) -> None:
+    """Copy the planned flights (--reuse) into ROOT and say so, naming the commits that flew them
+    when they are not this code's (--reuse is for roots flown by the same flight code)."""
+    commits: set[str] = set()
+    for f in todo:
+        if f.key in plan:
+            rec = copy_flight(plan[f.key], make_task(f, root, spec.timeout_s, False))
+            commits.add(str(rec.get("commit")))
+    if not plan:
+        return
+    print(f"campaign {spec.name}: {len(plan)} flights copied from {', '.join(map(str, sources))} (--reuse)",
+          file=stream, flush=True)
+    other = sorted(c for c in commits if c != str(source_commit()))
+    if other:
+        print(f"campaign {spec.name}: copied flights were flown by {', '.join(other)}, this code is "
+              f"{source_commit()}: check that their flight code is this one (git diff)", file=stream, flush=True)
+
+
 def run_campaign(args: argparse.Namespace, spec: CampaignSpec, root: Path, stream: TextIO,
                  scenarios: dict | None = None) -> int:
     """Fly (or copy, --reuse) every flight of the spec that ROOT lacks; ``scenarios``: config name
@@ -529,16 +566,16 @@ def run_campaign(args: argparse.Namespace, spec: CampaignSpec, root: Path, strea
         return 0
     root.mkdir(parents=True, exist_ok=True)
     write_atomic(root / "spec.toml", _merged_spec_text(root, spec))
-    for f in todo:
-        if f.key in plan:
-            copy_flight(plan[f.key], make_task(f, root, spec.timeout_s, False))
-    if plan:
-        print(f"campaign {spec.name}: {len(plan)} flights copied from {', '.join(map(str, args.reuse))} (--reuse)",
-              file=stream, flush=True)
-    todo = [f for f in todo if f.key not in plan]
-    tasks = [make_task(f, worker_root, spec.timeout_s, bool(args.collect)) for f in todo]
-    progress = ProgressLine(len(flights), len(flights) - len(todo), _progress_tty(args.no_progress, stream), stream)
     interrupted = False
+    try:
+        _copy_planned(todo, plan, root, spec, args.reuse, stream)
+    except KeyboardInterrupt:
+        interrupted = True
+        stream.write("\ncampaign: interrupted while copying (--reuse)\n")
+    todo = [f for f in todo if f.key not in plan]
+    tasks = [] if interrupted else [make_task(f, worker_root, spec.timeout_s, bool(args.collect)) for f in todo]
+    progress = ProgressLine(len(flights), len(flights) - len(todo), _progress_tty(args.no_progress, stream), stream,
+                            copied=len(plan))
     if tasks:
         from distributed import as_completed
 
@@ -606,6 +643,7 @@ def main(args: argparse.Namespace) -> int:
         scenarios = check_scenarios(replace(spec, configs=tuple(c for c in spec.configs if pattern.search(c.name))))
     else:
         scenarios = check_scenarios(spec)
+    args.reuse = [other.absolute() for other in args.reuse]
     for other in args.reuse:
         if not other.is_dir():
             raise ConfigError(f"--reuse {str(other)!r}: not a folder (a campaign's root)")

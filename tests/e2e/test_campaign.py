@@ -26,6 +26,7 @@ import pytest
 pytest.importorskip("distributed")
 
 from flightcore.config import dump_scenario, load_scenario, with_seed  # noqa: E402
+from skyservo.campaign import lockstep_lost  # noqa: E402
 from skyservo.campaign_spec import load_spec  # noqa: E402
 from skyservo.campaign_summary import verdict_counts  # noqa: E402
 
@@ -193,7 +194,8 @@ def test_local_cluster_two_configs_two_seeds(tmp_path):
     # --reuse: a flight of another campaign with the same resolved scenario is copied, not flown
     spec2 = write_spec(tmp_path / "spec2.toml", configs=("same", "other"))
     root2 = tmp_path / "root2"
-    copied = {s for s in (1, 2) if recs[f"proof/{s}"]["verdict"] in ("ok", "failsafe", "crashed")}
+    copied = {s for s in (1, 2) if recs[f"proof/{s}"]["verdict"] in ("ok", "failsafe")
+              and not lockstep_lost(root / "proof" / str(s))}            # what is the flight's own
     dry = campaign(str(spec2), "--root", str(root2), "--reuse", str(root), "--dry-run", timeout_s=120)
     assert dry.returncode == 0, dry.stderr
     said = dry.stderr.splitlines()

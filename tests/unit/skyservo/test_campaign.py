@@ -17,8 +17,8 @@ import pytest
 
 from flightcore.config import dump_scenario, load_scenario, with_seed
 from flightcore.errors import ConfigError
-from skyservo.campaign import (add_arguments, copy_flight, flight_key, main, make_task, reusable_flights,
-                               reuse_plan)
+from skyservo.campaign import (add_arguments, copy_flight, flight_key, lockstep_lost, main, make_task,
+                               reusable_flights, reuse_plan)
 from skyservo.campaign_spec import check_scenarios, load_spec
 
 FOV80_SENSOR = "camera.sensor_size=[0.005102, 0.003826]"
@@ -53,12 +53,16 @@ def test_reuse_copies_only_own_verdicts_of_the_same_scenario(tmp_path):
     s1 = with_seed(load_scenario("paper", ["duration=10.0"]), 1)
     fov = with_seed(load_scenario("paper-fov80", ["duration=10.0"]), 1)
     fake_flight(other / "a" / "1", s1)
-    fake_flight(other / "fov" / "1", fov, verdict="crashed")
+    fake_flight(other / "fov" / "1", fov, verdict="failsafe")
+    fake_flight(other / "crash" / "1", fov, verdict="crashed")          # may hide a child failure
+    lost = fake_flight(other / "lost" / "5", with_seed(load_scenario("paper", ["duration=10.0"]), 5))
+    (lost / "companion.log").write_text("x\nWARNING lockstep: no truth for the frame at t = 3.020 s after 5.000 s\n")
     fake_flight(other / "b" / "2", with_seed(load_scenario("paper", ["duration=10.0"]), 2), verdict="child-failed")
     fake_flight(other / "c" / "3", with_seed(load_scenario("paper", ["duration=10.0"]), 3), argv=("run", "--realtime"))
     fake_flight(other / "d" / "4", with_seed(load_scenario("paper", ["duration=10.0"]), 4), tlog=False)
     index = reusable_flights([other])
     assert sorted(index.values()) == [other / "a" / "1", other / "fov" / "1"]
+    assert lockstep_lost(lost) and not lockstep_lost(other / "a" / "1")
 
     spec_path = tmp_path / "spec.toml"
     spec_path.write_text('name = "t"\nduration = 10.0\nseeds = [1, 2, 3, 4]\n'
