@@ -273,8 +273,8 @@ def make_task(flight: Flight, root: Path, timeout_s: float, collect: bool) -> di
 
 
 # A lockstep flight is a function of its resolved scenario (seeds included): the same scenario
-# flown by the same flight code gives the same tlog (docs/architecture.md, determinism), as long
-# as lockstep held. "ok" and "failsafe" are verdicts of the flight itself (skyservo/supervise.py
+# flown by the same flight code gives the same flight, every metric equal but the wall-clock ones
+# (rtf, setpoint_latency_ms), as long as lockstep held (docs/reproduction.md §2). "ok" and "failsafe" are verdicts of the flight itself (skyservo/supervise.py
 # classify: a child failure outranks them); "crashed" outranks a child failure, so it may hide
 # one, and child-failed, timeout and no-metrics can be the machine's: those are flown again.
 REUSABLE_VERDICTS = ("ok", "failsafe")
@@ -585,17 +585,33 @@ def run_campaign(args: argparse.Namespace, spec: CampaignSpec, root: Path, strea
             print(f"campaign {spec.name}: {len(tasks)} flights to fly ({len(flights) - len(tasks) - len(plan)} resumed{copied_text}) on "
                   f"{len(client.scheduler_info()['workers'])} workers of {client.scheduler.address}; root {root}",
                   file=stream, flush=True)
-            # Seed-major priority: a campaign stopped early has whole seeds.
-            futures = {client.submit(fly_task, t, key=f"flight-{t['config']}-{t['label']}-{time.time_ns()}",
-                                     pure=False, priority=len(tasks) - i): t for i, t in enumerate(tasks)}
-            for fut in as_completed(list(futures)):
-                task = futures[fut]
+            # As many flights in the cluster as it has worker threads, handed out in spec order
+            # (seed-major), so a campaign stopped early has whole seeds. (Submitting every flight
+            # at once with Dask priorities did not keep that order: on 2026-12-17 the scheduler
+            # flew seeds 10-12 of some configurations before seeds 4-9 of others.)
+            pending = list(tasks)
+            futures: dict = {}
+            running = as_completed()
+
+            def hand_out() -> None:
+                free = max(1, sum(client.nthreads().values())) - len(futures)
+                for _ in range(min(free, len(pending))):
+                    t = pending.pop(0)
+                    fut = client.submit(fly_task, t, key=f"flight-{t['config']}-{t['label']}-{time.time_ns()}",
+                                        pure=False)
+                    futures[fut] = t
+                    running.add(fut)
+
+            hand_out()
+            for fut in running:
+                task = futures.pop(fut)
                 try:
                     rec = fut.result()
                 except Exception as exc:   # KilledWorker after Dask's retries, or a task that raised
                     rec = _lost(task, exc)
                 _store(root, rec)
                 progress.update(rec)
+                hand_out()
         except KeyboardInterrupt:
             interrupted = True
             stream.write("\ncampaign: interrupted; stopping the flights in progress\n")

@@ -42,6 +42,7 @@ SETS = {"proof": {"outer.adaptive_law": "proof"}, "printed": {"outer.adaptive_la
         "same": {"outer.adaptive_law": "proof"},                                  # proof under another name
         "other": {"outer.adaptive_law": "proof", "wind.turbulence_scale": 0.5}}   # one key differs
 WAIT_S = 1500.0
+SETS_FLOWN = ("proof", "printed")
 
 
 def write_spec(path: Path, configs=("proof", "printed"), seeds=(1, 2)) -> Path:
@@ -185,6 +186,8 @@ def test_local_cluster_two_configs_two_seeds(tmp_path):
         assert all(a[1] <= b[0] for a, b in zip(s, s[1:])), (pid, s)
     first = [s[0] for s in spans.values()]
     assert max(a for a, _ in first) < min(b for _, b in first)   # the two workers flew side by side
+    # handed out seed-major: both seed-1 flights start before either seed-2 flight
+    assert max(recs[f"{c}/1"]["started"] for c in SETS_FLOWN) < min(recs[f"{c}/2"]["started"] for c in SETS_FLOWN)
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("campaign: ")]
     assert [ln.split(",")[0] for ln in lines] == [f"campaign: {i}/4 done" for i in range(1, 5)]
     assert "\r" not in r.stderr                             # plain lines when stderr is not a terminal
