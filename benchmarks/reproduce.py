@@ -78,7 +78,7 @@ def table_detail(name: str, title: str, recs: list[dict]) -> str:
                      f"{len(kept)} | |")
     extra = [("xy RMS error in wind", lambda r: r["metrics"]["xy_err_rms_m"].get("wind"), "{:.3f} m"),
              ("max xy error in wind", lambda r: r["extra"].get("xy_err_max_wind_m"), "{:.3f} m"),
-             ("first loss of the target", lambda r: r["extra"].get("first_lost_t"), "{:.2f} s"),
+             ("first marker out of the image", lambda r: r["extra"].get("first_lost_t"), "{:.2f} s"),
              ("xy error at that moment", lambda r: r["extra"].get("xy_err_at_loss_m"), "{:.3f} m"),
              ("tilt at that moment", lambda r: r["extra"].get("tilt_at_loss_rad"), "{:.3f} rad"),
              ("max tilt", lambda r: r["extra"].get("tilt_max_rad"), "{:.3f} rad"),

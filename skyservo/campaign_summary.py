@@ -205,7 +205,7 @@ CLAIMS = (
     ("torque", "torques <= 0.025 N m", _m("torque_max_nm"), "{:.4f} N m"),
     (None, "  time at torque limit (torque_sat_frac)", _m("torque_sat_frac"), "{:.4f}"),
     (None, "  ... inside the wind window", _x("torque_sat_frac_wind"), "{:.4f}"),
-    (None, "  ... while tracking (engagement to first loss)", _x("torque_sat_frac_tracking"), "{:.4f}"),
+    (None, "  ... from engagement until a marker first left the image", _x("torque_sat_frac_tracking"), "{:.4f}"),
     ("gains_rise", f"gains rise in wind (mean k in wind >= {GAIN_RISE:g} x settled k before it; x, y, z)",
      _gain("rise", RISE_CHANNELS, min), "{:.2f}"),
     ("gains_smooth", f"gains smooth in wind (max frame step <= {GAIN_JUMP_SMOOTH:.0%} of the wind peak, all 4)",
