@@ -194,7 +194,7 @@ def table_filter(by_config: dict[str, list[dict]]) -> str:
         for flag, recs in (("on", on), ("off", off)):
             if not recs:
                 continue
-            row = [f"{turb} ({TURBULENCE[turb]:g})", flag, ", ".join(sorted(r["label"] for r in recs)),
+            row = [f"{turb} ({TURBULENCE[turb]:g})", flag, ", ".join(r["label"] for r in recs),
                    cs.passes(recs, "xy_converge"),
                    cs.stat([r["metrics"]["xy_err_rms_m"].get("calm") for r in recs], "{:.3f}"),
                    cs.stat([r["extra"].get("tilt_max_calm_rad") for r in recs], "{:.3f}"),
