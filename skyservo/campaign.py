@@ -274,9 +274,10 @@ def make_task(flight: Flight, root: Path, timeout_s: float, collect: bool) -> di
 
 # A lockstep flight is a function of its resolved scenario (seeds included): the same scenario
 # flown by the same flight code gives the same flight, every metric equal but the wall-clock ones
-# (rtf, setpoint_latency_ms), as long as lockstep held (docs/reproduction.md §2). "ok" and "failsafe" are verdicts of the flight itself (skyservo/supervise.py
-# classify: a child failure outranks them); "crashed" outranks a child failure, so it may hide
-# one, and child-failed, timeout and no-metrics can be the machine's: those are flown again.
+# (rtf, setpoint_latency_ms), as long as lockstep held (docs/reproduction.md §2). "ok" and
+# "failsafe" are verdicts of the flight itself (skyservo/supervise.py classify: a child failure
+# outranks them); "crashed" outranks a child failure, so it may hide one, and child-failed,
+# timeout and no-metrics can be the machine's: those are flown again.
 REUSABLE_VERDICTS = ("ok", "failsafe")
 REUSE_NEEDS = ("scenario.toml", "metrics.json", "flight.tlog")
 LOCKSTEP_LOST = "lockstep: no "     # the plant's / companion's warning when a lockstep wait ran out (wall time)
@@ -306,7 +307,8 @@ def reusable_flights(roots: list[Path]) -> dict[str, Path]:
         for path in sorted(root.glob(f"*/*/{RECORD}")):
             folder = path.parent
             rec = read_record(folder)
-            if not finished(rec) or rec.get("verdict") not in REUSABLE_VERDICTS or "--realtime" in (rec.get("argv") or []):
+            if (not finished(rec) or rec.get("verdict") not in REUSABLE_VERDICTS
+                    or "--realtime" in (rec.get("argv") or [])):
                 continue
             if not all((folder / n).is_file() for n in REUSE_NEEDS) or lockstep_lost(folder):
                 continue
@@ -526,18 +528,15 @@ def _lost(task: dict, exc: BaseException) -> dict:
             "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:300]}
 
 
-def _copy_planned(todo: list[Flight], plan: dict[str, Path], root: Path, spec: CampaignSpec, sources: list[Path],
-                  stream: TextIO) -> None:
-    """Copy the planned flights (--reuse) into ROOT and say so, naming the commits that flew them
-    when they are not this code's (--reuse is for roots flown by the same flight code)."""
-    commits: set[str] = set()
-    for f in todo:
-        if f.key in plan:
-            rec = copy_flight(plan[f.key], make_task(f, root, spec.timeout_s, False))
-            commits.add(str(rec.get("commit")))
-    if not plan:
+def _copy_planned(flights: list[Flight], plan: dict[str, Path], root: Path, spec: CampaignSpec,
+                  sources: list[Path], stream: TextIO) -> None:
+    """Copy ``flights`` from their sources in ``plan`` (--reuse) into ROOT and say so, naming the
+    commits that flew them when they are not this code's (--reuse is for roots flown by the same
+    flight code)."""
+    if not flights:
         return
-    print(f"campaign {spec.name}: {len(plan)} flights copied from {', '.join(map(str, sources))} (--reuse)",
+    commits = {str(copy_flight(plan[f.key], make_task(f, root, spec.timeout_s, False)).get("commit")) for f in flights}
+    print(f"campaign {spec.name}: {len(flights)} flights copied from {', '.join(map(str, sources))} (--reuse)",
           file=stream, flush=True)
     other = sorted(c for c in commits if c != str(source_commit()))
     if other:
@@ -568,11 +567,12 @@ def run_campaign(args: argparse.Namespace, spec: CampaignSpec, root: Path, strea
     write_atomic(root / "spec.toml", _merged_spec_text(root, spec))
     interrupted = False
     try:
-        _copy_planned(todo, plan, root, spec, args.reuse, stream)
+        _copy_planned([f for f in todo if f.key in plan], plan, root, spec, args.reuse, stream)
     except KeyboardInterrupt:
         interrupted = True
         stream.write("\ncampaign: interrupted while copying (--reuse)\n")
     todo = [f for f in todo if f.key not in plan]
+    resumed = len(flights) - len(todo) - len(plan)
     tasks = [] if interrupted else [make_task(f, worker_root, spec.timeout_s, bool(args.collect)) for f in todo]
     progress = ProgressLine(len(flights), len(flights) - len(todo), _progress_tty(args.no_progress, stream), stream,
                             copied=len(plan))
@@ -582,7 +582,7 @@ def run_campaign(args: argparse.Namespace, spec: CampaignSpec, root: Path, strea
         client, cluster = _client(args)
         copied_text = f", {len(plan)} copied" if plan else ""
         try:
-            print(f"campaign {spec.name}: {len(tasks)} flights to fly ({len(flights) - len(tasks) - len(plan)} resumed{copied_text}) on "
+            print(f"campaign {spec.name}: {len(tasks)} flights to fly ({resumed} resumed{copied_text}) on "
                   f"{len(client.scheduler_info()['workers'])} workers of {client.scheduler.address}; root {root}",
                   file=stream, flush=True)
             # As many flights in the cluster as it has worker threads, handed out in spec order
@@ -663,7 +663,7 @@ def main(args: argparse.Namespace) -> int:
     for other in args.reuse:
         if not other.is_dir():
             raise ConfigError(f"--reuse {str(other)!r}: not a folder (a campaign's root)")
-        if other.absolute() == root:
+        if other == root:
             raise ConfigError(f"--reuse {str(other)!r} is --root itself; --resume keeps its flights")
     if not args.dry_run:
         _check_root(root, spec, args.resume)
